@@ -1,0 +1,280 @@
+"""The batched μRTS mining environment: N games stepped at once by the compiled engine.
+
+Shapes and dtypes at this boundary (N = num_envs, H x W the map):
+- action `(N, 8)` integer, MultiDiscrete nvec `[H*W, 6, 4, 4, 4, 4, 7, H*W]`;
+- observation `(N, H, W, 27)` uint8 one-hot planes (SPEC A.7); raw planes `(N, 5, H, W)` int32
+  on request (`raw_obs=True` puts them in `info["raw_obs"]`; `raw_observation()` any time);
+- reward `(N,)` float32, terminated / truncated `(N,)` bool (truncated at `max_steps`);
+- `info["invalid"]` `(N, 3)` int64: the step's null, busy, owner counts;
+  `info["stockpile"]` `(N,)` player 0's stockpile; `info["engine_conflicts"]` `(N,)`;
+- `action_masks()` `(N, sum(nvec))` bool.
+
+Autoreset follows gymnasium's `AutoresetMode` (declared in `metadata["autoreset_mode"]`):
+NEXT_STEP (gymnasium's default: the step after an episode's end resets that game and ignores its
+action), SAME_STEP (the game is reset inside the step that ends it; the last observation is in
+`info["final_obs"]`, valid where `info["_final_obs"]`), or DISABLED (reset with
+`options={"reset_mask": mask}`). iamx's trainer uses SAME_STEP.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from iamx.envs import engine as E
+from iamx.envs.maps import GameMap, load_map
+from iamx.envs.render import render_frame
+
+NUM_PLANES = 27
+
+
+class MaskMode(str, Enum):
+    """Which invalid-action mask `action_masks()` returns (SPEC A.8)."""
+
+    PAPER = "paper"  # the study's: source = own unit with action plane 0; attack = enemy units
+    EXACT = "exact"  # source = own unit with no assignment at all
+    FULL = "full"  # also action types and parameters, by the legal actions of offered units
+
+
+_MASK_CODES = {MaskMode.PAPER: E.MASK_PAPER, MaskMode.EXACT: E.MASK_EXACT, MaskMode.FULL: E.MASK_FULL}
+
+
+def _enum(kind: type[Enum], value: object, what: str) -> Any:
+    try:
+        return kind(value)
+    except ValueError:
+        valid = ", ".join(repr(m.value) for m in kind)
+        raise ValueError(f"{what}: expected one of {valid}, got {value!r}") from None
+
+
+class MiningVecEnv(VectorEnv):
+    """`num_envs` μRTS mining games (SPEC A.6: one order per step, 10 ticks per step, passive
+    opponent, +1 per accepted harvest and return, 200-step episodes)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": None}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        map: str | GameMap = "10x10",
+        *,
+        frame_skip: int = 9,
+        max_steps: int = 200,
+        mask_mode: str | MaskMode = MaskMode.PAPER,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        raw_obs: bool = False,
+        copy_obs: bool = True,
+        render_mode: str | None = None,
+    ) -> None:
+        if not isinstance(num_envs, int | np.integer) or num_envs < 1:
+            raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+        if frame_skip < 0 or max_steps < 1:
+            raise ValueError(
+                f"expected frame_skip >= 0 and max_steps >= 1, got {frame_skip}, {max_steps}"
+            )
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.game_map = map if isinstance(map, GameMap) else load_map(map)
+        self.mask_mode = _enum(MaskMode, mask_mode, "mask_mode")
+        self.autoreset_mode = _enum(AutoresetMode, autoreset_mode, "autoreset_mode")
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.num_envs = int(num_envs)
+        self.frame_skip = frame_skip
+        self.max_steps = max_steps
+        self.render_mode = render_mode
+        self.raw_obs = raw_obs
+        self.copy_obs = copy_obs
+        H, W = self.height, self.width = self.game_map.height, self.game_map.width
+        self.nvec = self.game_map.nvec
+
+        self.single_observation_space = gym.spaces.Box(0, 1, (H, W, NUM_PLANES), np.uint8)
+        self.single_action_space = gym.spaces.MultiDiscrete(self.nvec)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+
+        # One slot per map unit plus one per step: at most one production order per step, so an
+        # episode never runs out of slots (the engine compacts dead slots if it ever would).
+        n0 = len(self.game_map.units)
+        capacity = n0 + max_steps + 1
+        self._init_units = np.zeros((n0, E.NF), np.int32)
+        for s, u in enumerate(self.game_map.units):
+            row = self._init_units[s]
+            row[[E.F_TYPE, E.F_OWNER, E.F_X, E.F_Y, E.F_HP, E.F_RES]] = (
+                int(u.type), u.player, u.x, u.y, u.hp, u.resources)
+            row[E.F_ALIVE] = 1
+            row[E.F_ACELL] = -1
+        self._init_games = np.zeros(E.NG, np.int32)
+        self._init_games[E.G_NUNITS] = n0
+        self._init_games[E.G_STOCK0], self._init_games[E.G_STOCK1] = self.game_map.stockpiles
+        self._terrain = np.asarray(self.game_map.terrain, np.int8)
+        N = self.num_envs
+        self._units = np.zeros((N, capacity, E.NF), np.int32)
+        self._games = np.zeros((N, E.NG), np.int32)
+        self._cells = np.full((N, H * W), -1, np.int32)
+        self._obs = np.zeros((N, H, W, NUM_PLANES), np.uint8)
+        self._scratch = np.zeros(3 * capacity, np.int64)
+        self._rewards = np.zeros(N, np.float32)
+        self._terminated = np.zeros(N, bool)
+        self._truncated = np.zeros(N, bool)
+        self._invalid = np.zeros((N, 3), np.int64)
+        self._conflicts = np.zeros(N, np.int64)
+        self._needs_reset = np.zeros(N, bool)
+        self._all = np.ones(N, bool)
+        self._started = False
+
+    # ---- gymnasium API ------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset all games (or those of `options["reset_mask"]`, shape (N,) bool).
+
+        The game has no randomness; `seed` only seeds the action space's sampler.
+        """
+        if seed is not None:
+            self.action_space.seed(seed if isinstance(seed, int) else int(seed[0]))
+            self._np_random = np.random.default_rng(seed)
+        mask = self._all
+        if options and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (self.num_envs,) or mask.dtype != bool:
+                raise ValueError(
+                    f"options['reset_mask']: expected a bool array of shape ({self.num_envs},), "
+                    f"got {mask.dtype} {mask.shape}"
+                )
+        self._reset_games(mask)
+        self._needs_reset[mask] = False
+        self._started = True
+        info: dict[str, Any] = {}
+        if self.raw_obs:
+            info["raw_obs"] = self.raw_observation()
+        return self._out_obs(), info
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Apply one order per game (actions (N, 8) int) and run frame_skip + 1 ticks."""
+        if not self._started:
+            raise RuntimeError("step() called before reset()")
+        actions = self._check_actions(actions)
+        resetting = self._needs_reset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
+        E.step_batch(self._units, self._games, self._cells, self._terrain, actions,
+                     self.frame_skip + 1, self.max_steps, self.height, self.width, self._obs,
+                     self._rewards, self._terminated, self._truncated, self._invalid,
+                     self._conflicts, self._scratch)
+        info: dict[str, Any] = {
+            "invalid": self._invalid.copy(),
+            "stockpile": self._games[:, E.G_STOCK0].astype(np.int64),
+            "engine_conflicts": self._conflicts.copy(),
+        }
+        if self.raw_obs:
+            info["raw_obs"] = self.raw_observation()
+        rewards = self._rewards.copy()
+        terminated, truncated = self._terminated.copy(), self._truncated.copy()
+        done = terminated | truncated
+        if resetting is not None and resetting.any():
+            # NEXT_STEP: this step of a finished game is its reset; its action is ignored.
+            self._reset_games(resetting)
+            rewards[resetting] = 0.0
+            terminated[resetting] = truncated[resetting] = done[resetting] = False
+            info["invalid"][resetting] = 0
+            info["engine_conflicts"][resetting] = 0
+            info["stockpile"] = self._games[:, E.G_STOCK0].astype(np.int64)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._needs_reset = done
+        elif self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+            final = np.zeros_like(self._obs)
+            final[done] = self._obs[done]
+            info["final_obs"], info["_final_obs"] = final, done
+            self._reset_games(done)
+        return self._out_obs(), rewards, terminated, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        """Invalid-action masks (N, sum(nvec)) bool of the current observation (see MaskMode).
+
+        A game whose source component is all zeros (every own unit visibly busy) keeps its
+        all-zero row: `empty_source_mask(masks)` says which; the learner decides what to do.
+        """
+        out = np.empty((self.num_envs, int(self.nvec.sum())), bool)
+        self._unit_masks = self._unit_masks_buffer()
+        E.fill_masks(self._units, self._games, self._cells, self._terrain,
+                     _MASK_CODES[self.mask_mode], self.height, self.width, out, self._unit_masks)
+        return out
+
+    def unit_action_masks(self) -> np.ndarray:
+        """Per-source-cell legal parameters (N, H*W, 29 + H*W) bool, in the later Gym-μRTS
+        layout [6 types | 4 move | 4 harvest | 4 return | 4 produce dir | 7 produce type | H*W
+        attack]; rows are zero for cells without an idle own unit. Independent of mask_mode."""
+        out = np.empty((self.num_envs, int(self.nvec.sum())), bool)
+        unit = np.zeros((self.num_envs, self.height * self.width, E.UNIT_MASK_WIDTH
+                         + self.height * self.width), bool)
+        E.fill_masks(self._units, self._games, self._cells, self._terrain, E.MASK_FULL,
+                     self.height, self.width, out, unit)
+        return unit
+
+    def raw_observation(self) -> np.ndarray:
+        """The five raw integer planes (N, 5, H, W) int32 (FORMAT.md), unclipped."""
+        out = np.zeros((self.num_envs, 5, self.height * self.width), np.int32)
+        for e in range(self.num_envs):
+            E.write_raw(self._units, self._games, e, self.width, out[e])
+        return out.reshape(self.num_envs, 5, self.height, self.width)
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """One RGB frame (H*32, W*32, 3) uint8 per game in `rgb_array` mode."""
+        if self.render_mode != "rgb_array":
+            return None
+        raw = self.raw_observation()
+        return tuple(render_frame(raw[e], self._terrain.reshape(self.height, self.width))
+                     for e in range(self.num_envs))
+
+    @property
+    def stockpiles(self) -> np.ndarray:
+        """Both players' stockpiles (N, 2) int64 (not observable by the agent)."""
+        return self._games[:, [E.G_STOCK0, E.G_STOCK1]].astype(np.int64)
+
+    @property
+    def episode_steps(self) -> np.ndarray:
+        """Steps taken in each game's current episode (N,) int64."""
+        return self._games[:, E.G_STEP].astype(np.int64)
+
+    # ---- internals ----------------------------------------------------------------------------
+    def _unit_masks_buffer(self) -> np.ndarray:
+        if self.mask_mode == MaskMode.FULL:
+            hw = self.height * self.width
+            return np.zeros((self.num_envs, hw, E.UNIT_MASK_WIDTH + hw), bool)
+        return np.zeros((1, 1, 1), bool)  # unused outside full mode
+
+    def _reset_games(self, mask: np.ndarray) -> None:
+        for e in np.flatnonzero(mask):
+            E.reset_game(self._units, self._games, self._cells, self._init_units,
+                         self._init_games, int(e), self.width, self._obs)
+
+    def _out_obs(self) -> np.ndarray:
+        return self._obs.copy() if self.copy_obs else self._obs
+
+    def _check_actions(self, actions: np.ndarray) -> np.ndarray:
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs, 8):
+            raise ValueError(
+                f"actions: expected shape ({self.num_envs}, 8) (one 8-integer order per game: "
+                f"source cell, type, 4 directions, produce type, attack cell), got {a.shape}"
+            )
+        if not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"actions: expected an integer dtype, got {a.dtype}")
+        bad = (a < 0) | (a >= self.nvec)
+        if bad.any():
+            e, k = np.argwhere(bad)[0]
+            raise ValueError(
+                f"actions[{e}, {k}] = {a[e, k]} is out of range: component {k} expects "
+                f"0 <= value < {self.nvec[k]} (nvec {self.nvec.tolist()})"
+            )
+        return np.ascontiguousarray(a, dtype=np.int64)
+
+
+def empty_source_mask(masks: np.ndarray, cells: int) -> np.ndarray:
+    """(N,) bool: games whose mask offers no source unit at all (masks (N, sum(nvec)))."""
+    return ~masks[:, :cells].any(axis=1)
