@@ -133,8 +133,11 @@ def _compare(
         if len(diff):
             y, x = diff[0]
             return Mismatch(
-                trace.path, t, f"{PLANES[p]} at cell {y * raw.shape[2] + x} (x={x}, y={y})",
-                int(expected_obs[p, y, x]), int(raw[p, y, x]),
+                trace.path,
+                t,
+                f"{PLANES[p]} at cell {y * raw.shape[2] + x} (x={x}, y={y})",
+                int(expected_obs[p, y, x]),
+                int(raw[p, y, x]),
             )
     if "res0" in line and int(line["res0"]) != int(stock):
         return Mismatch(trace.path, t, "res0 (player 0 stockpile)", line["res0"], int(stock))

@@ -68,7 +68,7 @@ class GameMap:
 def _attr(path: Path | str, elem: ET.Element, name: str, *, allowed: tuple[str, ...] = ()) -> str:
     value = elem.get(name)
     if value is None:
-        raise MapError(f"{path}: <{elem.tag}> has no attribute {name!r} (expected {name}=\"...\")")
+        raise MapError(f'{path}: <{elem.tag}> has no attribute {name!r} (expected {name}="...")')
     if allowed and value not in allowed:
         raise MapError(
             f"{path}: <{elem.tag} {name}={value!r}>: expected one of {', '.join(allowed)}"

@@ -41,13 +41,23 @@ class MaskMode(str, Enum):
     FULL = "full"  # also action types and parameters, by the legal actions of offered units
 
 
-_MASK_CODES = {MaskMode.PAPER: E.MASK_PAPER, MaskMode.EXACT: E.MASK_EXACT, MaskMode.FULL: E.MASK_FULL}
+_MASK_CODES = {
+    MaskMode.PAPER: E.MASK_PAPER,
+    MaskMode.EXACT: E.MASK_EXACT,
+    MaskMode.FULL: E.MASK_FULL,
+}
 
 
 def _enum(kind: type[Enum], value: object, what: str) -> Any:
-    try:
-        return kind(value)
-    except ValueError:
+    if isinstance(value, kind):
+        return value
+    for member in kind:  # accept the value or the name, any case: "paper", "same_step"
+        if str(value).lower().replace("_", "") in (
+            member.value.lower(),
+            member.name.lower().replace("_", ""),
+        ):
+            return member
+    else:
         valid = ", ".join(repr(m.value) for m in kind)
         raise ValueError(f"{what}: expected one of {valid}, got {value!r}") from None
 
@@ -105,7 +115,13 @@ class MiningVecEnv(VectorEnv):
         for s, u in enumerate(self.game_map.units):
             row = self._init_units[s]
             row[[E.F_TYPE, E.F_OWNER, E.F_X, E.F_Y, E.F_HP, E.F_RES]] = (
-                int(u.type), u.player, u.x, u.y, u.hp, u.resources)
+                int(u.type),
+                u.player,
+                u.x,
+                u.y,
+                u.hp,
+                u.resources,
+            )
             row[E.F_ALIVE] = 1
             row[E.F_ACELL] = -1
         self._init_games = np.zeros(E.NG, np.int32)
@@ -161,11 +177,27 @@ class MiningVecEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("step() called before reset()")
         actions = self._check_actions(actions)
-        resetting = self._needs_reset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
-        E.step_batch(self._units, self._games, self._cells, self._terrain, actions,
-                     self.frame_skip + 1, self.max_steps, self.height, self.width, self._obs,
-                     self._rewards, self._terminated, self._truncated, self._invalid,
-                     self._conflicts, self._scratch)
+        resetting = (
+            self._needs_reset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else None
+        )
+        E.step_batch(
+            self._units,
+            self._games,
+            self._cells,
+            self._terrain,
+            actions,
+            self.frame_skip + 1,
+            self.max_steps,
+            self.height,
+            self.width,
+            self._obs,
+            self._rewards,
+            self._terminated,
+            self._truncated,
+            self._invalid,
+            self._conflicts,
+            self._scratch,
+        )
         info: dict[str, Any] = {
             "invalid": self._invalid.copy(),
             "stockpile": self._games[:, E.G_STOCK0].astype(np.int64),
@@ -201,8 +233,17 @@ class MiningVecEnv(VectorEnv):
         """
         out = np.empty((self.num_envs, int(self.nvec.sum())), bool)
         self._unit_masks = self._unit_masks_buffer()
-        E.fill_masks(self._units, self._games, self._cells, self._terrain,
-                     _MASK_CODES[self.mask_mode], self.height, self.width, out, self._unit_masks)
+        E.fill_masks(
+            self._units,
+            self._games,
+            self._cells,
+            self._terrain,
+            _MASK_CODES[self.mask_mode],
+            self.height,
+            self.width,
+            out,
+            self._unit_masks,
+        )
         return out
 
     def unit_action_masks(self) -> np.ndarray:
@@ -210,10 +251,21 @@ class MiningVecEnv(VectorEnv):
         layout [6 types | 4 move | 4 harvest | 4 return | 4 produce dir | 7 produce type | H*W
         attack]; rows are zero for cells without an idle own unit. Independent of mask_mode."""
         out = np.empty((self.num_envs, int(self.nvec.sum())), bool)
-        unit = np.zeros((self.num_envs, self.height * self.width, E.UNIT_MASK_WIDTH
-                         + self.height * self.width), bool)
-        E.fill_masks(self._units, self._games, self._cells, self._terrain, E.MASK_FULL,
-                     self.height, self.width, out, unit)
+        unit = np.zeros(
+            (self.num_envs, self.height * self.width, E.UNIT_MASK_WIDTH + self.height * self.width),
+            bool,
+        )
+        E.fill_masks(
+            self._units,
+            self._games,
+            self._cells,
+            self._terrain,
+            E.MASK_FULL,
+            self.height,
+            self.width,
+            out,
+            unit,
+        )
         return unit
 
     def raw_observation(self) -> np.ndarray:
@@ -228,8 +280,10 @@ class MiningVecEnv(VectorEnv):
         if self.render_mode != "rgb_array":
             return None
         raw = self.raw_observation()
-        return tuple(render_frame(raw[e], self._terrain.reshape(self.height, self.width))
-                     for e in range(self.num_envs))
+        return tuple(
+            render_frame(raw[e], self._terrain.reshape(self.height, self.width))
+            for e in range(self.num_envs)
+        )
 
     @property
     def stockpiles(self) -> np.ndarray:
@@ -250,8 +304,16 @@ class MiningVecEnv(VectorEnv):
 
     def _reset_games(self, mask: np.ndarray) -> None:
         for e in np.flatnonzero(mask):
-            E.reset_game(self._units, self._games, self._cells, self._init_units,
-                         self._init_games, int(e), self.width, self._obs)
+            E.reset_game(
+                self._units,
+                self._games,
+                self._cells,
+                self._init_units,
+                self._init_games,
+                int(e),
+                self.width,
+                self._obs,
+            )
 
     def _out_obs(self) -> np.ndarray:
         return self._obs.copy() if self.copy_obs else self._obs
