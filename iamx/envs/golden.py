@@ -58,7 +58,9 @@ def load_trace(path: str | Path) -> Trace:
     except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise TraceError(f"{path}: cannot read trace ({e})") from None
     if len(lines) < 2 or not lines[0].get("header") or lines[0].get("format") != FORMAT:
-        raise TraceError(f"{path}: expected a header line with format {FORMAT!r} and a reset line")
+        raise TraceError(
+            f"{path}: expected a header line with format {FORMAT!r} and a reset line"
+        )
     return Trace(path, lines[0], lines[1], lines[2:])
 
 
@@ -71,7 +73,8 @@ def trace_map(trace: Trace) -> GameMap:
     candidate = trace.path.parent / "maps" / Path(map_file).name
     if not candidate.exists():
         raise TraceError(
-            f"{trace.path}: map_file {map_file!r} is not a study map, and {candidate} does not exist"
+            f"{trace.path}: map_file {map_file!r} is not a study map, "
+            f"and {candidate} does not exist"
         )
     try:
         return load_map(candidate)
@@ -84,7 +87,6 @@ def verify_trace(trace: Trace) -> tuple[int, Mismatch | None]:
     from iamx.envs.vector import MiningVecEnv  # the engine compiles on first use
 
     game_map = trace_map(trace)
-    H, W = game_map.height, game_map.width
     env = MiningVecEnv(
         1,
         game_map,
@@ -112,7 +114,6 @@ def verify_trace(trace: Trace) -> tuple[int, Mismatch | None]:
         mismatch = _compare(trace, t, line, info["raw_obs"][0], info["stockpile"][0], actual)
         if mismatch:
             return i, mismatch
-    del H, W
     return len(trace.steps), None
 
 

@@ -17,7 +17,7 @@ def _seed(seed: int) -> None:
 
 
 @njit(cache=True)
-def _sample(masks, nvec, out) -> None:
+def _sample(masks: np.ndarray, nvec: np.ndarray, out: np.ndarray) -> None:
     for e in range(masks.shape[0]):
         offset = 0
         for k in range(nvec.shape[0]):

@@ -18,7 +18,7 @@ action), SAME_STEP (the game is reset inside the step that ends it; the last obs
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any
 
 import gymnasium as gym
@@ -33,7 +33,7 @@ from iamx.envs.render import render_frame
 NUM_PLANES = 27
 
 
-class MaskMode(str, Enum):
+class MaskMode(StrEnum):
     """Which invalid-action mask `action_masks()` returns (SPEC A.8)."""
 
     PAPER = "paper"  # the study's: source = own unit with action plane 0; attack = enemy units

@@ -196,7 +196,7 @@ def test_render_shows_the_game():
     after = env.render()[0]
     changed = np.argwhere((before != after).any(-1))
     ys, xs = changed[:, 0] // 32, changed[:, 1] // 32
-    assert set(zip(xs.tolist(), ys.tolist())) == {(1, 1), (1, 0)}
+    assert set(zip(xs.tolist(), ys.tolist(), strict=True)) == {(1, 1), (1, 0)}
 
 
 def test_random_play_keeps_invariants():
