@@ -58,9 +58,7 @@ def load_trace(path: str | Path) -> Trace:
     except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise TraceError(f"{path}: cannot read trace ({e})") from None
     if len(lines) < 2 or not lines[0].get("header") or lines[0].get("format") != FORMAT:
-        raise TraceError(
-            f"{path}: expected a header line with format {FORMAT!r} and a reset line"
-        )
+        raise TraceError(f"{path}: expected a header line with format {FORMAT!r} and a reset line")
     return Trace(path, lines[0], lines[1], lines[2:])
 
 

@@ -12,8 +12,8 @@ Shapes and dtypes at this boundary (N = num_envs, H x W the map):
 Autoreset follows gymnasium's `AutoresetMode` (declared in `metadata["autoreset_mode"]`):
 NEXT_STEP (gymnasium's default: the step after an episode's end resets that game and ignores its
 action), SAME_STEP (the game is reset inside the step that ends it; the last observation is in
-`info["final_obs"]`, valid where `info["_final_obs"]`), or DISABLED (reset with
-`options={"reset_mask": mask}`). iamx's trainer uses SAME_STEP.
+`info["final_obs"]` and `info["final_raw_obs"]`, valid where `info["_final_obs"]`), or DISABLED
+(reset with `options={"reset_mask": mask}`). iamx's trainer uses SAME_STEP.
 """
 
 from __future__ import annotations
@@ -203,8 +203,6 @@ class MiningVecEnv(VectorEnv):
             "stockpile": self._games[:, E.G_STOCK0].astype(np.int64),
             "engine_conflicts": self._conflicts.copy(),
         }
-        if self.raw_obs:
-            info["raw_obs"] = self.raw_observation()
         rewards = self._rewards.copy()
         terminated, truncated = self._terminated.copy(), self._truncated.copy()
         done = terminated | truncated
@@ -222,7 +220,11 @@ class MiningVecEnv(VectorEnv):
             final = np.zeros_like(self._obs)
             final[done] = self._obs[done]
             info["final_obs"], info["_final_obs"] = final, done
+            if self.raw_obs:
+                info["final_raw_obs"] = self.raw_observation()
             self._reset_games(done)
+        if self.raw_obs:  # the raw planes of the observation returned
+            info["raw_obs"] = self.raw_observation()
         return self._out_obs(), rewards, terminated, truncated, info
 
     def action_masks(self) -> np.ndarray:

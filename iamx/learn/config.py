@@ -1,0 +1,224 @@
+"""Training configuration: plain data, one frozen dataclass, and the named presets.
+
+`paper` is the study's protocol exactly (SPEC C), quirks included; change it only by adding a
+preset or an option. Every field has a docstring; `TrainConfig.from_dict` rejects unknown keys
+with the list of valid ones and a close match.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration key or value that is not accepted; the message says what would be."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: algorithm, map, seed and the PPO protocol."""
+
+    algo: str = "on-piam"
+    """Variant: on-piam, off-piam, co-iam, penalty-R (any R >= 0, e.g. penalty-0.01), none."""
+    map: str = "4x4"
+    """Study map name (4x4, 10x10, 16x16, 24x24) or the path of a μRTS XML map."""
+    seed: int = 1
+    """Seeds python `random`, numpy and torch (the game itself is deterministic)."""
+    total_steps: int = 1_000_000
+    """T: training environment steps. Updates run while t < T, so the last one overshoots."""
+    preset: str = "paper"
+    """The preset these values came from (recorded; the values themselves are what count)."""
+
+    # -- rollout ---------------------------------------------------------------------------------
+    num_envs: int = 1
+    """Games stepped together in a rollout (the study: 1)."""
+    num_steps: int = 2048
+    """Steps per game per rollout; the batch is num_envs * num_steps."""
+    reset_each_rollout: bool = True
+    """Reset the games at the start of every rollout (the study: yes; its 48-step tail of each
+    rollout is then not an episode and is dropped from the logs)."""
+    mask_mode: str = "paper"
+    """Environment mask: paper (the study's), exact or full (SPEC A.8)."""
+    mask_form: str = "action-paper"
+    """How a mask is applied: action-paper (probabilities x 1e-38, renormalised: the study) or
+    logit (invalid logits to the dtype's minimum)."""
+
+    # -- PPO -------------------------------------------------------------------------------------
+    update_epochs: int = 10
+    num_minibatches: int = 8
+    gamma: float = 0.99
+    gae_lambda: float = 0.97
+    clip_coef: float = 0.2
+    """Policy ratio clip and value clip."""
+    learning_rate: float = 3e-4
+    anneal_lr: bool = True
+    """lr = learning_rate * max(0, 1 - t/T), t = training steps before the update."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clip, per network."""
+    norm_adv: bool = True
+    """Normalise advantages over the whole batch (Bessel-corrected std, eps 1e-10)."""
+    ent_coef: float | None = None
+    """Entropy bonus; None takes the variant's per-map value of the study (SPEC B table)."""
+    vf_coef: float = 0.5
+    """Only for a shared network, where both losses share one optimiser step."""
+    ratio: str = "component"
+    """component: ratio and entropy per action component, averaged (the study); joint: ratio of
+    the joint probability and summed entropy."""
+    norm_obs: bool = True
+    """Running observation normalisation, shared by training and MR evaluation (the study)."""
+
+    # -- networks --------------------------------------------------------------------------------
+    arch: str = "paper"
+    """paper: SPEC B.1 per map, with the 16x16 quirk (penalty/none variants get another trunk);
+    paper-masked / paper-penalty: one of the two study trunks for every variant; shared: one
+    trunk with policy and value heads (one optimiser)."""
+
+    # -- masking-removed evaluation --------------------------------------------------------------
+    mr_eval: bool = True
+    """After updates, play the unmasked policy (masked variants only; SPEC D)."""
+    mr_interval: int = 1
+    """Updates between MR evaluations."""
+    mr_steps: int = 2048
+    """Environment steps per MR evaluation, from a fresh reset."""
+    mr_num_envs: int = 1
+    """Games the MR evaluation plays at once (same total steps; the study: 1)."""
+
+    # -- bookkeeping -----------------------------------------------------------------------------
+    checkpoint_interval: int = 10
+    """Updates between checkpoints (a final one is always written)."""
+    device: str = "cpu"
+    """cpu or cuda."""
+    torch_threads: int = 0
+    """torch intra-op threads; 0 leaves torch's default."""
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.num_steps
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.num_minibatches
+
+    @property
+    def num_updates(self) -> int:
+        """Updates run while t < T: ceil(T / batch)."""
+        return -(-self.total_steps // self.batch_size)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, where: str = "config") -> TrainConfig:
+        """Build a config from plain data; unknown keys and wrong types fail with a message."""
+        valid = cls.field_names()
+        for key in data:
+            if key not in valid:
+                close = difflib.get_close_matches(key, valid, n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ConfigError(
+                    f"{where}: unknown key {key!r}{hint}; valid keys: {', '.join(valid)}"
+                )
+        types = {f.name: f.type for f in dataclasses.fields(cls)}
+        for key, value in data.items():
+            _check_type(where, key, value, types[key])
+        cfg = cls(**data)
+        cfg.validate(where)
+        return cfg
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        return TrainConfig.from_dict({**self.to_dict(), **changes})
+
+    def validate(self, where: str = "config") -> None:
+        """Value checks that do not need the game or torch."""
+        positive = (
+            "total_steps",
+            "num_envs",
+            "num_steps",
+            "update_epochs",
+            "num_minibatches",
+            "mr_interval",
+            "mr_steps",
+            "mr_num_envs",
+            "checkpoint_interval",
+        )
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{where}: {name} must be >= 1, got {getattr(self, name)}")
+        if self.batch_size % self.num_minibatches:
+            raise ConfigError(
+                f"{where}: num_envs * num_steps = {self.batch_size} is not divisible by "
+                f"num_minibatches = {self.num_minibatches}"
+            )
+        choices = {
+            "mask_mode": ("paper", "exact", "full"),
+            "mask_form": ("action-paper", "logit"),
+            "ratio": ("component", "joint"),
+            "arch": ("paper", "paper-masked", "paper-penalty", "shared"),
+            "device": ("cpu", "cuda"),
+        }
+        for name, allowed in choices.items():
+            value = getattr(self, name)
+            if value not in allowed and not (name == "device" and str(value).startswith("cuda:")):
+                raise ConfigError(
+                    f"{where}: {name} must be one of {', '.join(allowed)}, got {value!r}"
+                )
+        if not 0 <= self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ConfigError(f"{where}: gamma and gae_lambda must lie in [0, 1]")
+        if self.mask_mode == "full":
+            raise ConfigError(
+                f"{where}: mask_mode 'full' needs a policy that conditions on the chosen unit, "
+                "which iamx's factorised policy does not do yet; use 'paper' or 'exact'"
+            )
+
+
+def _check_type(where: str, key: str, value: Any, annotation: str) -> None:
+    ok = {
+        "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+        "float": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+        "bool": lambda v: isinstance(v, bool),
+        "str": lambda v: isinstance(v, str),
+        "float | None": lambda v: (
+            v is None or (isinstance(v, int | float) and not isinstance(v, bool))
+        ),
+    }[annotation]
+    if not ok(value):
+        raise ConfigError(f"{where}: {key} must be {annotation}, got {value!r}")
+
+
+# ---- presets ----------------------------------------------------------------------------------
+PRESETS: dict[str, dict[str, Any]] = {
+    # SPEC C, exactly: these are the dataclass defaults.
+    "paper": {},
+    # Many games per rollout and fewer, larger minibatches; documented in the README and
+    # benchmarks/. Not the study's protocol: results are compared with paper's, never mixed.
+    "fast": {
+        "num_envs": 16,
+        "num_steps": 128,
+        "reset_each_rollout": False,
+        "update_epochs": 4,
+        "num_minibatches": 4,
+        "arch": "shared",
+        "mr_num_envs": 16,
+        "mr_steps": 2048,
+    },
+}
+
+
+def preset_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
+    """The preset's config with field overrides (validated like any other config)."""
+    if preset not in PRESETS:
+        close = difflib.get_close_matches(preset, PRESETS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(f"unknown preset {preset!r}{hint}; valid presets: {', '.join(PRESETS)}")
+    return TrainConfig.from_dict({**PRESETS[preset], "preset": preset, **overrides})
+
+
+# Fields describing *which* run this is, rather than how it trains.
+RUN_FIELDS = ("algo", "map", "seed")
