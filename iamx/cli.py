@@ -65,6 +65,88 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _parse_overrides(pairs: list[str]) -> dict[str, object]:
+    """`--set key=value` pairs; values are TOML literals (numbers, true/false, "strings")."""
+    import tomllib
+
+    out: dict[str, object] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE, e.g. --set num_envs=8")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value  # a bare word: a string
+    return out
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from iamx.learn.config import preset_config
+    from iamx.learn.ppo import Trainer
+    from iamx.provenance import run_metadata
+
+    overrides = _parse_overrides(args.set)
+    for flag, key in (
+        ("algo", "algo"),
+        ("map", "map"),
+        ("seed", "seed"),
+        ("steps", "total_steps"),
+        ("device", "device"),
+        ("threads", "torch_threads"),
+    ):
+        if getattr(args, flag) is not None:
+            overrides[key] = getattr(args, flag)
+    cfg = preset_config(args.preset, **overrides)
+    bar = tqdm(
+        total=cfg.num_updates * cfg.batch_size,
+        unit="step",
+        unit_scale=True,
+        desc=f"{cfg.algo} {cfg.map} s{cfg.seed}",
+        disable=args.quiet,
+        dynamic_ncols=True,
+    )
+
+    def progress(step: int, total: int, recent: float | None, sps: float) -> None:
+        bar.n = step
+        bar.set_postfix(
+            {"sps": f"{sps:,.0f}", "return": "-" if recent is None else f"{recent:.1f}"}
+        )
+
+    trainer = Trainer(cfg, args.out, metadata=run_metadata(), progress=progress)
+    bar.n = trainer.global_step
+    result = trainer.run()
+    bar.close()
+    if result["status"] == "already done":
+        print(f"{args.out}: already trained ({result['global_step']} steps); nothing to do")
+    else:
+        resumed = result.get("resumed_from")
+        note = f" (resumed from step {resumed})" if resumed is not None else ""
+        print(
+            f"{args.out}: trained {result['global_step']} steps, {result['updates']} updates{note}"
+        )
+    return EXIT_OK
+
+
+def _cmd_summary(args: argparse.Namespace) -> int:
+    import json
+
+    from iamx.report.build import summarize_run
+    from iamx.report.metrics import summary_text
+
+    metrics = summarize_run(args.run_dir, paper_compat=args.paper_compat)
+    print(json.dumps(metrics.to_json(), indent=2) if args.json else summary_text(metrics))
+    return EXIT_OK
+
+
+def _cmd_verify_gradients(args: argparse.Namespace) -> int:
+    from iamx.learn.theorem import main_verify_gradients
+
+    return main_verify_gradients(args.rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="iamx", description="Invalid action masking experiments on native μRTS mining."
@@ -84,6 +166,44 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("verify-env", _cmd_verify_env, "replay reference traces and compare every step")
     p.add_argument("traces", nargs="+", help="trace files (.jsonl / .jsonl.gz) or folders of them")
+
+    p = add("train", _cmd_train, "train one run (resumes from its checkpoint if there is one)")
+    p.add_argument("--algo", help="on-piam, off-piam, co-iam, penalty-R (e.g. penalty-0.01), none")
+    p.add_argument("--map", help="study map (4x4, 10x10, 16x16, 24x24) or a μRTS XML map file")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--steps", type=int, help="total training steps (the paper: 1000000)")
+    p.add_argument("--preset", default="paper", help="paper (the study's protocol) or fast")
+    p.add_argument("--device", help="cpu or cuda")
+    p.add_argument("--threads", type=int, help="torch threads for this run")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config field, e.g. --set mr_interval=5 (repeatable)",
+    )
+    p.add_argument("--out", required=True, help="run directory (run.mcap, checkpoints/)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = add("summary", _cmd_summary, "a run's Table 2 metrics, training and MR episodes")
+    p.add_argument("run_dir")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.add_argument(
+        "--paper-compat",
+        action="store_true",
+        help="the reference analysis quirks (SPEC D), see iamx report --help",
+    )
+
+    p = add(
+        "verify-gradients",
+        _cmd_verify_gradients,
+        "check Theorem 1 (g_mask - g_naive = residual) with autograd on every study map",
+    )
+    p.add_argument(
+        "rest",
+        nargs=argparse.REMAINDER,
+        help="options: --maps, --seed, --tol, --batch-size, --form, --omit-residual",
+    )
 
     bench = add(
         "bench",
@@ -116,10 +236,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     from iamx.envs.maps import MapError
+    from iamx.learn.checkpoint import CheckpointError
+    from iamx.runlog import RunLogError
 
     try:
         return args.fn(args)
-    except MapError as e:
+    except (MapError, RunLogError, CheckpointError) as e:
         print(f"iamx: {e}", file=sys.stderr)
         return EXIT_USAGE
     except ValueError as e:  # user input rejected with a message that says what was expected

@@ -297,6 +297,34 @@ class MiningVecEnv(VectorEnv):
         """Steps taken in each game's current episode (N,) int64."""
         return self._games[:, E.G_STEP].astype(np.int64)
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Every game's full state (copies), for checkpoints: a resumed run continues exactly."""
+        return {
+            "units": self._units.copy(),
+            "games": self._games.copy(),
+            "cells": self._cells.copy(),
+            "obs": self._obs.copy(),
+            "needs_reset": self._needs_reset.copy(),
+        }
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what `get_state` returned (same map, num_envs and max_steps)."""
+        for key, current in (
+            ("units", self._units),
+            ("games", self._games),
+            ("cells", self._cells),
+            ("obs", self._obs),
+            ("needs_reset", self._needs_reset),
+        ):
+            value = np.asarray(state[key])
+            if value.shape != current.shape:
+                raise ValueError(
+                    f"env state {key!r}: expected shape {current.shape}, got {value.shape} "
+                    "(a checkpoint of another map, num_envs or max_steps?)"
+                )
+            current[...] = value
+        self._started = True
+
     # ---- internals ----------------------------------------------------------------------------
     def _unit_masks_buffer(self) -> np.ndarray:
         if self.mask_mode == MaskMode.FULL:

@@ -1,0 +1,44 @@
+"""The report: Table 2, its aggregate over maps, per-run CSV and learning curves, from run logs.
+
+Reads `<results_dir>/<run_id>/run.mcap` files only (never training code). Layers, bottom up:
+`metrics` (per-run numbers of SPEC D from one log), `stats` (mean ± std, IQM, stratified
+bootstrap), `table` (Table 2 markdown, aggregate, CSV), `plots` (PNG learning curves), `build`
+(`build_report`: a results directory in, markdown or CSV out).
+
+Default mode is the principled computation; `paper_compat=True` reproduces the reference
+analysis quirks of SPEC D (see `metrics.compute_metrics`).
+"""
+
+from iamx.report.build import LoadedRun, LoadResult, build_report, load_runs, summarize_run
+from iamx.report.metrics import (
+    EpisodeMetrics,
+    ReportError,
+    RunConfig,
+    RunMetrics,
+    compute_metrics,
+    run_config,
+    summary_text,
+)
+from iamx.report.stats import Interval, iqm, iqm_ci, stratified_bootstrap
+from iamx.report.table import runs_csv, table2_markdown
+
+__all__ = [
+    "EpisodeMetrics",
+    "Interval",
+    "LoadResult",
+    "LoadedRun",
+    "ReportError",
+    "RunConfig",
+    "RunMetrics",
+    "build_report",
+    "compute_metrics",
+    "iqm",
+    "iqm_ci",
+    "load_runs",
+    "run_config",
+    "runs_csv",
+    "stratified_bootstrap",
+    "summarize_run",
+    "summary_text",
+    "table2_markdown",
+]

@@ -1,0 +1,474 @@
+"""One PPO loop for every variant (SPEC B, C), with masking-removed evaluation (SPEC D).
+
+The variant is data (`iamx.learn.variants.Variant`): which policy samples, which log-prob is
+stored, which enters the ratio, which entropy is the bonus, the penalty. Nothing below branches
+on a variant's name. Read top to bottom: setup, rollout, GAE, update, MR evaluation, logging and
+checkpoints.
+
+Shapes (N games, T = num_steps, B = N*T, K = 8 components, A = sum(nvec)):
+observations reach the networks as float32 (N, 27, H, W) (normalised (H, W, 27), then an axis
+move); masks (N, A) bool; actions (N, K) int64; stored log-probs (K, B).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from iamx.envs.vector import MiningVecEnv
+from iamx.learn.checkpoint import FINAL, LATEST, load_checkpoint, rng_state, save_checkpoint
+from iamx.learn.checkpoint import set_rng_state as restore_rng_state
+from iamx.learn.config import TrainConfig
+from iamx.learn.distributions import MaskedMultiCategorical
+from iamx.learn.gae import GAEResult, compute_gae
+from iamx.learn.losses import policy_loss, value_loss
+from iamx.learn.normalizer import ObsNormalizer
+from iamx.learn.variants import Variant, get_variant, networks_for, policy_terms, sample_actions
+from iamx.runlog import Channel, RunLogWriter
+
+RUN_LOG = "run.mcap"
+CHECKPOINTS = "checkpoints"
+
+
+@dataclass
+class EpisodeTracker:
+    """Per-game running episode statistics: return before any penalty, length, the three counts."""
+
+    num_envs: int
+    ret: np.ndarray = field(init=False)
+    length: np.ndarray = field(init=False)
+    invalid: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        self.ret = np.zeros(self.num_envs, np.float64)
+        self.length = np.zeros(self.num_envs, np.int64)
+        self.invalid = np.zeros((self.num_envs, 3), np.int64)
+
+    def add(self, reward: np.ndarray, invalid: np.ndarray, done: np.ndarray) -> list[dict]:
+        """Accumulate one step; return the finished episodes (and restart their games)."""
+        self.ret += reward
+        self.length += 1
+        self.invalid += invalid
+        finished = []
+        for e in np.flatnonzero(done):
+            null, busy, owner = (int(v) for v in self.invalid[e])
+            finished.append(
+                {
+                    "r_episode": float(self.ret[e]),
+                    "length": int(self.length[e]),
+                    "a_null": null,
+                    "a_busy": busy,
+                    "a_owner": owner,
+                }
+            )
+            self.ret[e], self.length[e], self.invalid[e] = 0.0, 0, 0
+        return finished
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "ret": self.ret.tolist(),
+            "length": self.length.tolist(),
+            "invalid": self.invalid.tolist(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.ret = np.asarray(state["ret"], np.float64)
+        self.length = np.asarray(state["length"], np.int64)
+        self.invalid = np.asarray(state["invalid"], np.int64).reshape(self.num_envs, 3)
+
+
+class Trainer:
+    """Trains one run into `out_dir` (run.mcap, checkpoints/), resuming if a checkpoint is there.
+
+    `metadata` is recorded with the config in the log (command line, versions, git revision...).
+    `progress` is called after every update with (global step, total steps, recent mean return).
+    """
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        out_dir: str | Path,
+        *,
+        metadata: dict[str, Any] | None = None,
+        progress: Callable[[int, int, float | None, float], None] | None = None,
+    ) -> None:
+        self.cfg = cfg = config
+        self.out_dir = Path(out_dir)
+        self.metadata = metadata or {}
+        self.progress = progress
+        self.variant: Variant = get_variant(cfg.algo)
+        if cfg.torch_threads > 0:
+            torch.set_num_threads(cfg.torch_threads)
+        self.device = torch.device(cfg.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError("device 'cuda' requested, but torch sees no CUDA device here")
+
+        # -- seeding: all randomness is the policy's sampling and the minibatch permutation --
+        random.seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+
+        # -- environments: training games and the (separate) masking-removed evaluation ------
+        env_kwargs = {"mask_mode": cfg.mask_mode, "autoreset_mode": "same_step"}
+        self.env = MiningVecEnv(cfg.num_envs, cfg.map, **env_kwargs)
+        self.nvec = self.env.nvec
+        self.hw = (self.env.height, self.env.width)
+        self.mr_enabled = cfg.mr_eval and self.variant.mr_eval
+        self.mr_env = (
+            MiningVecEnv(cfg.mr_num_envs, self.env.game_map, **env_kwargs)
+            if self.mr_enabled
+            else None
+        )
+        self.ent_coef = (
+            cfg.ent_coef
+            if cfg.ent_coef is not None
+            else self.variant.ent_coef(self.env.game_map.name)
+        )
+
+        # -- networks and optimisers (separate Adam per network in the study) ----------------
+        self.model = networks_for(self.variant, self.hw, cfg.arch).to(self.device)
+        groups = self.model.parameter_groups()
+        self.optimizers = {
+            name: torch.optim.Adam(params, lr=cfg.learning_rate, eps=1e-8)
+            for name, params in groups.items()
+        }
+        self.param_groups = groups
+        self.normalizer = ObsNormalizer((*self.hw, 27)) if cfg.norm_obs else None
+
+        self.global_step = 0
+        self.update = 0
+        self.tracker = EpisodeTracker(cfg.num_envs)
+        self.next_obs: np.ndarray | None = None
+        self.recent_returns: deque[float] = deque(maxlen=10)
+
+    # ---- observation handling -------------------------------------------------------------
+    def _observe(self, raw: np.ndarray) -> None:
+        """Every observation the games return updates the normaliser first (SPEC C)."""
+        if self.normalizer is not None:
+            self.normalizer.update(raw)
+
+    def _net_input(self, raw: np.ndarray) -> torch.Tensor:
+        x = self.normalizer.normalize(raw) if self.normalizer is not None else raw
+        # (N, H, W, 27) -> (N, 27, H, W): an axis move, not a reshape
+        return torch.as_tensor(
+            np.ascontiguousarray(np.moveaxis(x, -1, 1)), dtype=torch.float32, device=self.device
+        )
+
+    def _step_env(
+        self, env: MiningVecEnv, actions: torch.Tensor
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
+        done = terminated | truncated  # the study treats the time limit as terminal
+        if done.any():
+            last = obs.copy()
+            last[done] = info["final_obs"][done]
+            self._observe(last)  # the terminal observation...
+            self._observe(obs[done])  # ...then the reset one
+        else:
+            self._observe(obs)
+        return obs, reward, done, info
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Train to `total_steps` (or continue a checkpointed run); returns a short summary."""
+        cfg = self.cfg
+        ckpt_dir = self.out_dir / CHECKPOINTS
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        log_config = {"config": cfg.to_dict(), **self.metadata}
+        resumed_from = None
+        if (ckpt_dir / FINAL).exists():
+            state = load_checkpoint(ckpt_dir / FINAL)
+            return {
+                "status": "already done",
+                "global_step": int(state["global_step"]),
+                "updates": int(state["update"]),
+            }
+        if (ckpt_dir / LATEST).exists():
+            self.load_state(load_checkpoint(ckpt_dir / LATEST))
+            resumed_from = self.global_step
+            log = RunLogWriter.resume(
+                self.out_dir / RUN_LOG, step=self.global_step, update=self.update, config=log_config
+            )
+        else:
+            log = RunLogWriter(self.out_dir / RUN_LOG, config=log_config, overwrite=True)
+        with log:
+            while self.update < cfg.num_updates:
+                self._one_update(log)
+                done = self.update >= cfg.num_updates
+                if done or self.update % cfg.checkpoint_interval == 0:
+                    save_checkpoint(ckpt_dir / LATEST, self.state_dict())
+            save_checkpoint(ckpt_dir / FINAL, self.state_dict())
+        return {
+            "status": "done",
+            "global_step": self.global_step,
+            "updates": self.update,
+            "resumed_from": resumed_from,
+        }
+
+    def _one_update(self, log: RunLogWriter) -> None:
+        cfg, variant = self.cfg, self.variant
+        N, T = cfg.num_envs, cfg.num_steps
+        t_start = time.perf_counter()
+
+        # ---- rollout ------------------------------------------------------------------------
+        if cfg.reset_each_rollout or self.next_obs is None:
+            # The study resets at every rollout: the previous rollout's unfinished tail is not
+            # an episode and is dropped from the logs.
+            self.next_obs, _ = self.env.reset()
+            self._observe(self.next_obs)
+            self.tracker.clear()
+        obs_buf = torch.zeros((T, N, 27, *self.hw), dtype=torch.float32, device=self.device)
+        act_buf = torch.zeros((T, N, 8), dtype=torch.int64, device=self.device)
+        logp_buf = torch.zeros((T, 8, N), dtype=torch.float32, device=self.device)
+        mask_buf = (
+            torch.zeros((T, N, int(self.nvec.sum())), dtype=torch.bool, device=self.device)
+            if variant.uses_mask
+            else None
+        )
+        val_buf = torch.zeros((T, N), dtype=torch.float32, device=self.device)
+        rew_buf = torch.zeros((T, N), dtype=torch.float32, device=self.device)
+        done_buf = torch.zeros((T, N), dtype=torch.float32, device=self.device)
+        empty_rows = 0
+        penalty = variant.penalty
+        for t in range(T):
+            x = self._net_input(self.next_obs)
+            masks = torch.as_tensor(self.env.action_masks(), device=self.device)
+            with torch.no_grad():
+                logits, value = self.model(x)
+            sample = sample_actions(
+                variant, logits, self.nvec, masks if variant.uses_mask else None, form=cfg.mask_form
+            )
+            empty_rows += int(sample.empty_rows.any(dim=0).sum())
+            obs, reward, done, info = self._step_env(self.env, sample.actions)
+            self.global_step += N
+            obs_buf[t], act_buf[t], logp_buf[t], val_buf[t] = (
+                x,
+                sample.actions,
+                sample.logprob,
+                value,
+            )
+            if mask_buf is not None:
+                mask_buf[t] = masks
+            invalid = info["invalid"]
+            # The penalty shapes the training reward only; episode returns are logged before it.
+            train_reward = reward - penalty * invalid.sum(axis=1) if penalty else reward
+            rew_buf[t] = torch.as_tensor(train_reward, device=self.device)
+            done_buf[t] = torch.as_tensor(done, device=self.device)
+            for ep in self.tracker.add(reward, invalid, done):
+                log.write(
+                    Channel.TRAIN_EPISODE,
+                    {"step": self.global_step, "update": self.update + 1, **ep},
+                )
+                self.recent_returns.append(ep["r_episode"])
+            self.next_obs = obs
+        with torch.no_grad():
+            last_value = self.model.value(self._net_input(self.next_obs))
+        rollout_s = time.perf_counter() - t_start
+
+        # ---- GAE (bootstrap only at the rollout cut) ---------------------------------------
+        gae = compute_gae(rew_buf, val_buf, done_buf, last_value, cfg.gamma, cfg.gae_lambda)
+
+        # ---- PPO update -----------------------------------------------------------------------
+        t_update = time.perf_counter()
+        self.update += 1
+        # lr = lr0 * max(0, 1 - t/T), t = steps so far including this rollout: the last update
+        # overshoots T and runs at lr 0 (the study's schedule).
+        lr = cfg.learning_rate * max(0.0, 1.0 - self.global_step / cfg.total_steps)
+        if not cfg.anneal_lr:
+            lr = cfg.learning_rate
+        for opt in self.optimizers.values():
+            for group in opt.param_groups:
+                group["lr"] = lr
+        stats = self._ppo_epochs(obs_buf, act_buf, logp_buf, mask_buf, val_buf, gae)
+        update_s = time.perf_counter() - t_update
+
+        # ---- masking-removed evaluation ------------------------------------------------------
+        mr_s = 0.0
+        if self.mr_enabled and self.update % cfg.mr_interval == 0:
+            t_mr = time.perf_counter()
+            for ep in self.evaluate(self.mr_env, cfg.mr_steps, mask_removed=True):
+                log.write(
+                    Channel.MR_EPISODE, {"step": self.global_step, "update": self.update, **ep}
+                )
+            mr_s = time.perf_counter() - t_mr
+
+        total_s = time.perf_counter() - t_start
+        log.write(
+            Channel.UPDATE,
+            {
+                "step": self.global_step,
+                "update": self.update,
+                **stats,
+                "lr": lr,
+                "sps": N * T / total_s,
+                "rollout_s": rollout_s,
+                "update_s": update_s,
+                "mr_s": mr_s,
+                "empty_mask_rows": empty_rows,
+                "ent_coef": self.ent_coef,
+            },
+        )
+        if self.progress is not None:
+            recent = float(np.mean(self.recent_returns)) if self.recent_returns else None
+            self.progress(
+                self.global_step, cfg.num_updates * cfg.batch_size, recent, N * T / total_s
+            )
+
+    def _ppo_epochs(
+        self,
+        obs_buf: torch.Tensor,
+        act_buf: torch.Tensor,
+        logp_buf: torch.Tensor,
+        mask_buf: torch.Tensor | None,
+        val_buf: torch.Tensor,
+        gae: GAEResult,
+    ) -> dict[str, float]:
+        cfg, variant = self.cfg, self.variant
+        B, mb = cfg.batch_size, cfg.minibatch_size
+        b_obs = obs_buf.reshape(B, *obs_buf.shape[2:])
+        b_act = act_buf.reshape(B, 8)
+        b_logp = logp_buf.permute(1, 0, 2).reshape(8, B)  # (T, K, N) -> (K, T*N), t-major
+        b_mask = mask_buf.reshape(B, -1) if mask_buf is not None else None
+        b_val = val_buf.reshape(B)
+        b_ret = gae.returns.reshape(B)
+        b_adv = gae.advantages.reshape(B)
+        if cfg.norm_adv:  # over the whole batch, Bessel-corrected std
+            b_adv = (b_adv - b_adv.mean()) / (b_adv.std() + 1e-10)
+        shared = "shared" in self.optimizers
+        clipfracs: list[float] = []
+        for _epoch in range(cfg.update_epochs):
+            perm = torch.as_tensor(np.random.permutation(B), device=self.device)
+            for start in range(0, B, mb):
+                idx = perm[start : start + mb]
+                logits, new_value = self.model(b_obs[idx])
+                terms = policy_terms(
+                    variant,
+                    logits,
+                    self.nvec,
+                    b_act[idx],
+                    b_logp[:, idx],
+                    b_mask[idx] if b_mask is not None else None,
+                    form=cfg.mask_form,
+                    ratio_mode=cfg.ratio,
+                    check=False,
+                )
+                pl = policy_loss(terms, b_adv[idx], cfg.clip_coef, self.ent_coef)
+                vl = value_loss(new_value, b_val[idx], b_ret[idx], cfg.clip_coef)
+                if shared:
+                    self._step("shared", pl.loss + cfg.vf_coef * vl)
+                else:
+                    # policy step, then the value network's own step on the same minibatch
+                    self._step("policy", pl.loss)
+                    self._step("value", vl)
+                clipfracs.append(pl.clipfrac.item())
+        with torch.no_grad():
+            explained = 1 - float(torch.var(b_ret - b_val) / (torch.var(b_ret) + 1e-12))
+        return {
+            "policy_loss": pl.pg_loss.item(),
+            "value_loss": vl.item(),
+            "entropy": pl.entropy.item(),
+            "approx_kl": pl.approx_kl.item(),
+            "clip_frac": float(np.mean(clipfracs)),
+            "explained_variance": explained,
+        }
+
+    def _step(self, group: str, loss: torch.Tensor) -> None:
+        opt = self.optimizers[group]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.param_groups[group], self.cfg.max_grad_norm)
+        opt.step()
+
+    # ---- evaluation ----------------------------------------------------------------------------
+    def evaluate(
+        self, env: MiningVecEnv, steps: int, *, mask_removed: bool, deterministic: bool = False
+    ) -> list[dict[str, Any]]:
+        """Play `steps` environment steps (split over env's games) from a fresh reset, without
+        learning; return the completed episodes. With `mask_removed` the unmasked policy π
+        samples (SPEC D); otherwise the variant's behaviour policy. Observations still update
+        the shared normaliser, as in the study."""
+        obs, _ = env.reset()
+        self._observe(obs)
+        tracker = EpisodeTracker(env.num_envs)
+        episodes: list[dict[str, Any]] = []
+        use_mask = self.variant.sample_masked and not mask_removed
+        for _ in range(math.ceil(steps / env.num_envs)):
+            with torch.no_grad():
+                logits = self.model.logits(self._net_input(obs))
+                masks = (
+                    torch.as_tensor(env.action_masks(), device=self.device) if use_mask else None
+                )
+                dist = MaskedMultiCategorical(logits, self.nvec, masks, form=self.cfg.mask_form)
+                actions = dist.mode() if deterministic else dist.sample()
+            obs, reward, done, info = self._step_env(env, actions)
+            episodes += tracker.add(reward, info["invalid"], done)
+        return episodes
+
+    # ---- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "format": "iamx-checkpoint-v1",
+            "config": self.cfg.to_dict(),
+            "global_step": self.global_step,
+            "update": self.update,
+            "model": self.model.state_dict(),
+            "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+            "normalizer": self.normalizer.state_dict() if self.normalizer else None,
+            "rng": rng_state(),
+            "env": {k: torch.from_numpy(v) for k, v in self.env.get_state().items()},
+            "tracker": self.tracker.state_dict(),
+            "next_obs": None if self.next_obs is None else torch.from_numpy(self.next_obs),
+            "recent_returns": list(self.recent_returns),
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        if state.get("format") != "iamx-checkpoint-v1":
+            raise ValueError("not an iamx checkpoint (format field missing or unknown)")
+        saved = TrainConfig.from_dict(state["config"])
+        if saved != self.cfg:
+            diff = {
+                k: (v, getattr(self.cfg, k))
+                for k, v in saved.to_dict().items()
+                if getattr(self.cfg, k) != v
+            }
+            raise ValueError(
+                f"the checkpoint in {self.out_dir} was made with another config; differing "
+                f"fields (checkpoint, now): {diff}. Use another --out, or delete the run."
+            )
+        self.global_step = int(state["global_step"])
+        self.update = int(state["update"])
+        self.model.load_state_dict(state["model"])
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        if self.normalizer is not None:
+            self.normalizer.load_state_dict(state["normalizer"])
+        self.env.set_state({k: v.numpy() for k, v in state["env"].items()})
+        self.tracker.load_state_dict(state["tracker"])
+        self.next_obs = None if state["next_obs"] is None else state["next_obs"].numpy()
+        self.recent_returns = deque(state["recent_returns"], maxlen=10)
+        restore_rng_state(state["rng"])
+
+
+def load_policy(run_dir: str | Path, checkpoint: str | None = None) -> Trainer:
+    """A Trainer holding a run's trained networks and normaliser (for evaluation)."""
+    run_dir = Path(run_dir)
+    path = Path(checkpoint) if checkpoint else run_dir / CHECKPOINTS / FINAL
+    if not checkpoint and not path.exists():
+        path = run_dir / CHECKPOINTS / LATEST
+    state = load_checkpoint(path)
+    trainer = Trainer(TrainConfig.from_dict(state["config"]), run_dir)
+    trainer.load_state(state)
+    return trainer

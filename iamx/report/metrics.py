@@ -1,0 +1,335 @@
+"""Per-run metrics of SPEC D, computed from a run log (pure functions, no training code).
+
+Definitions (SPEC D, Table 2), applied to one episode sequence in file order, training or MR:
+
+- r_episode: mean return of the last `LAST_N` (10) episodes (fewer if the run has fewer);
+- a_null, a_busy, a_owner: mean per-episode counts over the same episodes;
+- t_first: global step at the end of the first episode with return > 0;
+- t_solve: global step at the end of the first episode with return >= `SOLVE_RETURN` (40, the
+  near pile's 20 harvests + 20 returns, SPEC A.6);
+- both also as fractions of the run's total steps T (`config.total_steps`); None when never.
+
+An MR episode's step is the step of the update whose evaluation produced it (MR does not advance
+the global step), so MR t_first / t_solve are "the first update after which the unmasked policy
+scored", at that update's step.
+
+`paper_compat=True` reproduces the reference analysis (SPEC D, "Quirks"); see
+`compute_metrics`. The default is the principled computation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from iamx.runlog import Channel, RunLog
+
+LAST_N = 10
+"""Episodes averaged for r_episode and the a_* counts (SPEC D: "the last 10 episodes")."""
+
+SOLVE_RETURN = 40.0
+"""Return at or above which an episode counts as solved (SPEC A.6: 20 harvests + 20 returns)."""
+
+MASKED_ALGOS = ("on-piam", "off-piam", "co-iam")
+"""Variants that sample from the masked policy and get an MR evaluation (SPEC C, D)."""
+
+COUNT_FIELDS = ("a_null", "a_busy", "a_owner")
+
+Episode = Mapping[str, Any]
+"""One `/episode/train` or `/episode/mr` message: {step, update, r_episode, length, a_*}."""
+
+
+class ReportError(Exception):
+    """A run log that the report cannot use (e.g. no usable `/run/config`)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The parts of a run's config the report needs.
+
+    Attributes:
+        algo: variant name as in the config ("on-piam", "penalty-0.01", ...).
+        map: map name as in the config ("4x4", "10x10", ...).
+        seed: the run's seed.
+        total_steps: the run's T, the denominator of t_first / t_solve.
+    """
+
+    algo: str
+    map: str
+    seed: int
+    total_steps: int
+
+
+def run_config(log: RunLog) -> RunConfig:
+    """The report's view of a run's config; raises ReportError if it is missing or malformed.
+
+    Config messages are merged in file order, so the last `/run/config` message wins for every key
+    it sets (a resumed segment may re-state the config) while keys only an earlier message set
+    survive. The fields are read from the message's "config" dict; `seed` falls back to the
+    message's top-level "seed" (the writer records it there too).
+    """
+    merged: dict[str, Any] = {}
+    top_seed: Any = None
+    for message in log.configs:
+        inner = message.get("config")
+        if isinstance(inner, dict):
+            merged.update(inner)
+        if "seed" in message:
+            top_seed = message["seed"]
+    if not log.configs:
+        raise ReportError("has no /run/config message (the log is damaged before its first one)")
+    merged.setdefault("seed", top_seed)
+    problems = []
+    for key, kind in (("algo", str), ("map", str), ("seed", int), ("total_steps", int)):
+        value = merged.get(key)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            problems.append(f"config.{key}: expected {kind.__name__}, found {value!r}")
+    if not problems and merged["total_steps"] <= 0:
+        problems.append(f"config.total_steps: expected > 0, found {merged['total_steps']!r}")
+    if problems:
+        raise ReportError("has an unusable /run/config: " + "; ".join(problems))
+    return RunConfig(merged["algo"], merged["map"], merged["seed"], merged["total_steps"])
+
+
+# ------------------------------------------------------------------------------------------------
+# Pure functions on episode sequences
+
+
+def last_mean(values: Sequence[float], n: int = LAST_N) -> float | None:
+    """Mean of the last `n` values (all of them if fewer); None for an empty sequence."""
+    tail = list(values)[-n:]
+    return math.fsum(tail) / len(tail) if tail else None
+
+
+def first_step(episodes: Sequence[Episode], threshold: float, *, strict: bool) -> int | None:
+    """Step of the first episode (file order) whose return is > (strict) or >= `threshold`."""
+    for episode in episodes:
+        r = episode["r_episode"]
+        if r > threshold if strict else r >= threshold:
+            return int(episode["step"])
+    return None
+
+
+def collide_mr_into_train(train: Sequence[Episode], mr: Sequence[Episode]) -> list[Episode]:
+    """The reference's training curve: `train` with each update's FIRST MR episode inserted.
+
+    Models the logging collision of SPEC D ("its training curve received one MR episode per
+    update"): for every update that has MR episodes, its first one (file order) is placed in the
+    training sequence at its step, after every training episode with step <= that step (the MR
+    evaluation runs after the update's rollout), before any later one.
+    """
+    firsts: list[Episode] = []
+    seen: set[int] = set()
+    for episode in mr:
+        if episode["update"] not in seen:
+            seen.add(episode["update"])
+            firsts.append(episode)
+    firsts.sort(key=lambda e: e["step"])  # stable: ties keep file order
+    out: list[Episode] = []
+    i = 0
+    for episode in train:
+        while i < len(firsts) and firsts[i]["step"] < episode["step"]:
+            out.append(firsts[i])
+            i += 1
+        out.append(episode)
+    out.extend(firsts[i:])
+    return out
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    """Table 2 metrics of one episode sequence (training or MR) of one run.
+
+    Attributes:
+        episodes: number of episodes in the sequence.
+        r_episode: mean return of the last 10 episodes; None without episodes.
+        a_null, a_busy, a_owner: mean per-episode counts over the last 10; None without episodes.
+        t_first_step, t_solve_step: global step of the first episode with return > 0 / >= 40;
+            None when never (0 for t_solve in paper-compat mode, as the reference reported).
+        t_first, t_solve: the same as fractions of the run's total steps; None when never.
+    """
+
+    episodes: int
+    r_episode: float | None
+    a_null: float | None
+    a_busy: float | None
+    a_owner: float | None
+    t_first_step: int | None
+    t_solve_step: int | None
+    t_first: float | None
+    t_solve: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        """{"r_episode", "a_null", "a_busy", "a_owner", "t_first", "t_solve"}, t_* as fractions."""
+        return {
+            "r_episode": self.r_episode,
+            "a_null": self.a_null,
+            "a_busy": self.a_busy,
+            "a_owner": self.a_owner,
+            "t_first": self.t_first,
+            "t_solve": self.t_solve,
+        }
+
+
+def episode_metrics(
+    episodes: Sequence[Episode],
+    total_steps: int,
+    *,
+    t_first_step: int | None = None,
+    override_t_first: bool = False,
+    never_solved_as_zero: bool = False,
+) -> EpisodeMetrics:
+    """Metrics of one episode sequence in file order.
+
+    `override_t_first` replaces the sequence's own t_first by `t_first_step` (paper-compat MR
+    rows); `never_solved_as_zero` reports t_solve = 0 for a run that never solved (paper-compat).
+    """
+    returns = [float(e["r_episode"]) for e in episodes]
+    counts = {f: last_mean([float(e[f]) for e in episodes]) for f in COUNT_FIELDS}
+    if not override_t_first:
+        t_first_step = first_step(episodes, 0.0, strict=True)
+    t_solve_step = first_step(episodes, SOLVE_RETURN, strict=False)
+    if t_solve_step is None and never_solved_as_zero:
+        t_solve_step = 0  # QUIRK (paper-compat only): failed runs look fastest
+    return EpisodeMetrics(
+        episodes=len(episodes),
+        r_episode=last_mean(returns),
+        a_null=counts["a_null"],
+        a_busy=counts["a_busy"],
+        a_owner=counts["a_owner"],
+        t_first_step=t_first_step,
+        t_solve_step=t_solve_step,
+        t_first=None if t_first_step is None else t_first_step / total_steps,
+        t_solve=None if t_solve_step is None else t_solve_step / total_steps,
+    )
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Per-run metrics: what `iamx summary RUN_DIR` prints and Table 2 aggregates.
+
+    Attributes:
+        run_id: the run directory's name, e.g. "off-piam__10x10__s3".
+        algo, map, seed, total_steps: from the run's config (`RunConfig`).
+        steps: the largest global step in the log (episodes and updates); 0 if none.
+        complete: True if the log was finished cleanly; False for a salvaged (partial) log.
+        error: the reader's note on where a partial log ends or breaks; None when complete.
+        train: metrics of the training episodes.
+        mr: metrics of the MR evaluation episodes; None when the log has none.
+        paper_compat: True if computed with the reference analysis quirks.
+    """
+
+    run_id: str
+    algo: str
+    map: str
+    seed: int
+    total_steps: int
+    steps: int
+    complete: bool
+    error: str | None
+    train: EpisodeMetrics
+    mr: EpisodeMetrics | None
+    paper_compat: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-data form (`iamx summary --json`); t_* are fractions of total_steps or null."""
+        return {
+            "run_id": self.run_id,
+            "algo": self.algo,
+            "map": self.map,
+            "seed": self.seed,
+            "complete": self.complete,
+            "steps": self.steps,
+            "total_steps": self.total_steps,
+            "episodes": {"train": self.train.episodes, "mr": self.mr.episodes if self.mr else 0},
+            "train": self.train.to_json(),
+            "mr": self.mr.to_json() if self.mr else None,
+        }
+
+
+# Topics whose steps count towards "steps reached" (resume markers restate an old step).
+_STEP_TOPICS = frozenset(
+    c.topic for c in (Channel.TRAIN_EPISODE, Channel.MR_EPISODE, Channel.UPDATE)
+)
+
+
+def compute_metrics(log: RunLog, run_id: str, *, paper_compat: bool = False) -> RunMetrics:
+    """Per-run metrics of `log` (possibly a salvaged prefix of a killed run).
+
+    Default (principled): training rows from `/episode/train` only, MR rows from `/episode/mr`
+    only, t_solve None ("never") when no episode reached 40.
+
+    `paper_compat=True` reproduces the reference analysis quirks of SPEC D:
+      1. t_solve = 0 when never solved (failed runs look fastest);
+      2. the training curve also received one MR episode per update (a logging collision):
+         modelled by `collide_mr_into_train`, inserting each update's first MR episode into the
+         training sequence at that update's step, before the last-10 means and t_first/t_solve;
+      3. MR rows reuse the training t_first (of the collided training curve of 2.).
+
+    Raises ReportError if the log has no usable config (see `run_config`).
+    """
+    config = run_config(log)
+    train = log.train_episodes
+    mr = log.mr_episodes
+    if paper_compat:
+        train = collide_mr_into_train(train, mr)  # QUIRK 2
+    train_m = episode_metrics(train, config.total_steps, never_solved_as_zero=paper_compat)
+    mr_m = None
+    if mr:
+        mr_m = episode_metrics(
+            mr,
+            config.total_steps,
+            t_first_step=train_m.t_first_step,
+            override_t_first=paper_compat,  # QUIRK 3
+            never_solved_as_zero=paper_compat,  # QUIRK 1
+        )
+    steps = [
+        int(m.data["step"]) for m in log.messages if m.topic in _STEP_TOPICS and "step" in m.data
+    ]
+    return RunMetrics(
+        run_id=run_id,
+        algo=config.algo,
+        map=config.map,
+        seed=config.seed,
+        total_steps=config.total_steps,
+        steps=max(steps, default=0),
+        complete=log.complete,
+        error=log.error,
+        train=train_m,
+        mr=mr_m,
+        paper_compat=paper_compat,
+    )
+
+
+def _fmt(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def _fmt_t(step: int | None, fraction: float | None) -> str:
+    return "never" if step is None or fraction is None else f"step {step} ({100 * fraction:.1f}%)"
+
+
+def summary_text(metrics: RunMetrics) -> str:
+    """Human-readable summary of one run (the non-JSON form of `iamx summary`)."""
+    m = metrics
+    status = "complete" if m.complete else f"partial log: {m.error}"
+    lines = [
+        f"run {m.run_id}: {m.algo} on {m.map}, seed {m.seed}",
+        f"  steps {m.steps} of {m.total_steps} ({100 * m.steps / m.total_steps:.1f}%), {status}",
+    ]
+    if m.paper_compat:
+        lines.append("  (paper-compat metrics: reference analysis quirks, SPEC D)")
+    for name, e in (("train", m.train), ("MR", m.mr)):
+        if e is None:
+            continue
+        lines.append(
+            f"  {name}: {e.episodes} episodes; last {LAST_N}: r_episode {_fmt(e.r_episode)}, "
+            f"a_null {_fmt(e.a_null)}, a_busy {_fmt(e.a_busy)}, a_owner {_fmt(e.a_owner)}"
+        )
+        lines.append(
+            f"    t_first {_fmt_t(e.t_first_step, e.t_first)}, "
+            f"t_solve {_fmt_t(e.t_solve_step, e.t_solve)}"
+        )
+    return "\n".join(lines) + "\n"

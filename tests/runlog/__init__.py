@@ -1,0 +1,1 @@
+"""Tests of iamx.runlog."""
