@@ -81,6 +81,21 @@ def _parse_overrides(pairs: list[str]) -> dict[str, object]:
     return out
 
 
+def _read_config_file(path: str) -> dict[str, object]:
+    """A run config as plain data: a TOML or JSON object of TrainConfig fields."""
+    import json
+    import tomllib
+
+    text = Path(path).read_text()
+    try:
+        data = json.loads(text) if path.endswith(".json") else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"{path}: cannot parse config ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected an object of config fields")
+    return data
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -99,7 +114,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     ):
         if getattr(args, flag) is not None:
             overrides[key] = getattr(args, flag)
-    cfg = preset_config(args.preset, **overrides)
+    base: dict[str, object] = {}
+    if args.config:
+        base = _read_config_file(args.config)
+    file_preset = base.pop("preset", None)
+    cfg = preset_config(str(args.preset or file_preset or "paper"), **{**base, **overrides})
     bar = tqdm(
         total=cfg.num_updates * cfg.batch_size,
         unit="step",
@@ -172,7 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--map", help="study map (4x4, 10x10, 16x16, 24x24) or a μRTS XML map file")
     p.add_argument("--seed", type=int)
     p.add_argument("--steps", type=int, help="total training steps (the paper: 1000000)")
-    p.add_argument("--preset", default="paper", help="paper (the study's protocol) or fast")
+    p.add_argument("--preset", help="paper (the study's protocol; default) or fast")
+    p.add_argument("--config", help="a TOML/JSON file of config fields (flags override it)")
     p.add_argument("--device", help="cpu or cuda")
     p.add_argument("--threads", type=int, help="torch threads for this run")
     p.add_argument(

@@ -12,7 +12,9 @@ move); masks (N, A) bool; actions (N, K) int64; stored log-probs (K, B).
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import random
 import time
 from collections import deque
@@ -321,11 +323,26 @@ class Trainer:
                 "ent_coef": self.ent_coef,
             },
         )
+        recent = float(np.mean(self.recent_returns)) if self.recent_returns else None
+        self._write_progress(recent, N * T / total_s)
         if self.progress is not None:
-            recent = float(np.mean(self.recent_returns)) if self.recent_returns else None
             self.progress(
                 self.global_step, cfg.num_updates * cfg.batch_size, recent, N * T / total_s
             )
+
+    def _write_progress(self, recent: float | None, sps: float) -> None:
+        """`progress.json` beside the log, replaced atomically after each update, so a sweep
+        can show every run's progress without reading its log."""
+        progress = {
+            "step": self.global_step,
+            "update": self.update,
+            "total_steps": self.cfg.num_updates * self.cfg.batch_size,
+            "recent_return": recent,
+            "sps": sps,
+        }
+        tmp = self.out_dir / "progress.json.tmp"
+        tmp.write_text(json.dumps(progress))
+        os.replace(tmp, self.out_dir / "progress.json")
 
     def _ppo_epochs(
         self,

@@ -312,7 +312,8 @@ def _fmt_t(step: int | None, fraction: float | None) -> str:
 
 
 def summary_text(metrics: RunMetrics) -> str:
-    """Human-readable summary of one run (the non-JSON form of `iamx summary`)."""
+    """Human-readable summary of one run (the non-JSON form of `iamx summary`), lines joined by
+    newlines, without a trailing one."""
     m = metrics
     status = "complete" if m.complete else f"partial log: {m.error}"
     lines = [
@@ -332,4 +333,4 @@ def summary_text(metrics: RunMetrics) -> str:
             f"    t_first {_fmt_t(e.t_first_step, e.t_first)}, "
             f"t_solve {_fmt_t(e.t_solve_step, e.t_solve)}"
         )
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines)  # no trailing newline: the CLI prints it
