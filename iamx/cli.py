@@ -160,6 +160,44 @@ def _cmd_summary(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from iamx.learn.evaluate import evaluate_run
+
+    kinds = [True] if args.mask_removed else [False, True]
+    for mask_removed in kinds:
+        result = evaluate_run(
+            args.run_dir,
+            episodes=args.episodes,
+            mask_removed=mask_removed,
+            deterministic=args.deterministic,
+            checkpoint=args.checkpoint,
+            seed=args.seed,
+            video=args.video if mask_removed == kinds[-1] else None,
+            record=not args.no_record,
+        )
+        print(result.text())
+    if args.video:
+        print(f"wrote {args.video}")
+    return EXIT_OK
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from iamx.report import build_report
+
+    text = build_report(
+        args.results_dir,
+        out_md=args.out,
+        plots_dir=args.plots,
+        paper_compat=args.paper_compat,
+        fmt=args.format,
+    )
+    if args.out is None:
+        print(text)
+    else:
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
 def _cmd_verify_gradients(args: argparse.Namespace) -> int:
     from iamx.learn.theorem import main_verify_gradients
 
@@ -214,6 +252,38 @@ def build_parser() -> argparse.ArgumentParser:
         help="the reference analysis quirks (SPEC D), see iamx report --help",
     )
 
+    p = add("eval", _cmd_eval, "play a trained run's policy, with and/or without its mask")
+    p.add_argument("run_dir")
+    p.add_argument(
+        "--mask-removed",
+        action="store_true",
+        help="only the unmasked policy (default: both masked and mask removed)",
+    )
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--deterministic", action="store_true", help="take each component's mode")
+    p.add_argument("--checkpoint", help="a checkpoint file (default: the run's final, else latest)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--video", help="write one mask-removed (or the last kind's) episode as a GIF")
+    p.add_argument("--no-record", action="store_true", help="do not append to the run's log")
+
+    p = add("report", _cmd_report, "Table 2, aggregates and learning curves of a results folder")
+    p.add_argument("results_dir")
+    p.add_argument("--out", help="write the report here (default: print it)")
+    p.add_argument("--plots", help="folder for the PNG plots (default: beside --out)")
+    p.add_argument(
+        "--format",
+        choices=["md", "csv"],
+        default="md",
+        help="md: the report; csv: one row per run and episode kind",
+    )
+    p.add_argument(
+        "--paper-compat",
+        action="store_true",
+        help="reproduce the reference analysis quirks of SPEC D: t_solve = 0 when never "
+        "solved, MR rows reuse the training t_first, one MR episode per update leaks "
+        "into the training curve",
+    )
+
     p = add(
         "verify-gradients",
         _cmd_verify_gradients,
@@ -257,11 +327,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     from iamx.envs.maps import MapError
     from iamx.learn.checkpoint import CheckpointError
+    from iamx.report.metrics import ReportError
     from iamx.runlog import RunLogError
 
     try:
         return args.fn(args)
-    except (MapError, RunLogError, CheckpointError) as e:
+    except (MapError, RunLogError, CheckpointError, ReportError) as e:
         print(f"iamx: {e}", file=sys.stderr)
         return EXIT_USAGE
     except ValueError as e:  # user input rejected with a message that says what was expected

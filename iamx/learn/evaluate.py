@@ -1,0 +1,117 @@
+"""`iamx eval`: play a trained policy, with or without its mask, and record the result.
+
+The checkpoint's normaliser statistics are used frozen (evaluation learns nothing, not even
+normaliser statistics). Each episode is one game of a batch, played from reset to its end.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from iamx.envs.vector import MiningVecEnv
+from iamx.learn.distributions import MaskedMultiCategorical
+from iamx.learn.ppo import RUN_LOG, EpisodeTracker, load_policy
+from iamx.runlog import Channel, RunLogWriter
+
+METRICS = ("r_episode", "length", "a_null", "a_busy", "a_owner")
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    step: int
+    mask_removed: bool
+    deterministic: bool
+    episodes: list[dict[str, Any]] = field(repr=False)
+
+    def stats(self) -> dict[str, dict[str, float]]:
+        """Mean and (population) std over episodes of each metric."""
+        out = {}
+        for name in METRICS:
+            values = np.array([ep[name] for ep in self.episodes], np.float64)
+            out[name] = {"mean": float(values.mean()), "std": float(values.std())}
+        return out
+
+    def message(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "mask_removed": self.mask_removed,
+            "deterministic": self.deterministic,
+            "episodes": len(self.episodes),
+            **self.stats(),
+        }
+
+    def text(self) -> str:
+        kind = "mask removed" if self.mask_removed else "masked"
+        how = "deterministic" if self.deterministic else "stochastic"
+        lines = [f"{len(self.episodes)} episodes, {kind}, {how}, checkpoint at step {self.step}"]
+        for name, s in self.stats().items():
+            lines.append(f"  {name:<10} {s['mean']:8.2f} ± {s['std']:.2f}")
+        return "\n".join(lines)
+
+
+def evaluate_run(
+    run_dir: str | Path,
+    *,
+    episodes: int = 10,
+    mask_removed: bool = True,
+    deterministic: bool = False,
+    checkpoint: str | None = None,
+    seed: int = 0,
+    video: str | Path | None = None,
+    record: bool = True,
+) -> EvalResult:
+    """Evaluate a run's final (or a named) checkpoint; append the result to its log.
+
+    `video` writes the first episode as an animated GIF from the environment's `render()`.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes: expected >= 1, got {episodes}")
+    trainer = load_policy(run_dir, checkpoint)
+    torch.manual_seed(seed)
+    env = MiningVecEnv(
+        episodes,
+        trainer.env.game_map,
+        mask_mode=trainer.cfg.mask_mode,
+        autoreset_mode="disabled",
+        render_mode="rgb_array" if video else None,
+    )
+    obs, _ = env.reset()
+    tracker = EpisodeTracker(episodes)
+    finished: dict[int, dict[str, Any]] = {}
+    frames = [env.render()[0]] if video else []
+    use_mask = trainer.variant.sample_masked and not mask_removed
+    while len(finished) < episodes:
+        with torch.no_grad():
+            logits = trainer.model.logits(trainer._net_input(obs))
+            masks = torch.as_tensor(env.action_masks()) if use_mask else None
+            dist = MaskedMultiCategorical(logits, trainer.nvec, masks, form=trainer.cfg.mask_form)
+            actions = dist.mode() if deterministic else dist.sample()
+        obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
+        done = terminated | truncated
+        for e, ep in zip(
+            np.flatnonzero(done), tracker.add(reward, info["invalid"], done), strict=True
+        ):
+            finished.setdefault(int(e), ep)
+        if video and 0 not in finished:
+            frames.append(env.render()[0])
+    result = EvalResult(
+        trainer.global_step, mask_removed, deterministic, [finished[e] for e in sorted(finished)]
+    )
+    if video:
+        _write_gif(video, frames)
+    if record:
+        with RunLogWriter.append(Path(run_dir) / RUN_LOG) as log:
+            log.write(Channel.EVAL, result.message())
+    return result
+
+
+def _write_gif(path: str | Path, frames: list[np.ndarray]) -> None:
+    from PIL import Image
+
+    images = [Image.fromarray(f) for f in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=100, loop=0)
