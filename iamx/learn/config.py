@@ -83,8 +83,12 @@ class TrainConfig:
     """Updates between MR evaluations."""
     mr_steps: int = 2048
     """Environment steps per MR evaluation, from a fresh reset."""
-    mr_num_envs: int = 1
-    """Games the MR evaluation plays at once (same total steps; the study: 1)."""
+    mr_num_envs: int = 8
+    """Games the MR evaluation plays at once, each ceil(mr_steps / mr_num_envs) steps from a
+    fresh reset. The study played its 2048 steps as one game (10 episodes and a 48-step tail);
+    8 games of 256 steps are the same 2048 steps from the same policy, ~6x faster, giving 8
+    episodes (and 8 dropped 56-step tails) per evaluation. `--set mr_num_envs=1` is the
+    study's literal schedule."""
 
     # -- bookkeeping -----------------------------------------------------------------------------
     checkpoint_interval: int = 10

@@ -14,7 +14,6 @@ import numpy as np
 import torch
 
 from iamx.envs.vector import MiningVecEnv
-from iamx.learn.distributions import MaskedMultiCategorical
 from iamx.learn.ppo import RUN_LOG, EpisodeTracker, load_policy
 from iamx.runlog import Channel, RunLogWriter
 
@@ -84,13 +83,8 @@ def evaluate_run(
     tracker = EpisodeTracker(episodes)
     finished: dict[int, dict[str, Any]] = {}
     frames = [env.render()[0]] if video else []
-    use_mask = trainer.variant.sample_masked and not mask_removed
     while len(finished) < episodes:
-        with torch.no_grad():
-            logits = trainer.model.logits(trainer._net_input(obs))
-            masks = torch.as_tensor(env.action_masks()) if use_mask else None
-            dist = MaskedMultiCategorical(logits, trainer.nvec, masks, form=trainer.cfg.mask_form)
-            actions = dist.mode() if deterministic else dist.sample()
+        actions = trainer.act(env, obs, mask_removed=mask_removed, deterministic=deterministic)
         obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
         done = terminated | truncated
         for e, ep in zip(

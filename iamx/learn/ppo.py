@@ -31,10 +31,10 @@ from iamx.envs.vector import MiningVecEnv
 from iamx.learn.checkpoint import FINAL, LATEST, load_checkpoint, rng_state, save_checkpoint
 from iamx.learn.checkpoint import set_rng_state as restore_rng_state
 from iamx.learn.config import TrainConfig
-from iamx.learn.distributions import MaskedMultiCategorical
 from iamx.learn.gae import GAEResult, compute_gae
 from iamx.learn.losses import policy_loss, value_loss
 from iamx.learn.normalizer import ObsNormalizer
+from iamx.learn.padded import PaddedLayout, gumbel_sample, padded_log_probs
 from iamx.learn.variants import Variant, get_variant, networks_for, policy_terms, sample_actions
 from iamx.runlog import Channel, RunLogWriter
 
@@ -149,6 +149,7 @@ class Trainer:
         }
         self.param_groups = groups
         self.normalizer = ObsNormalizer((*self.hw, 27)) if cfg.norm_obs else None
+        self.layout = PaddedLayout(self.nvec, self.device)
 
         self.global_step = 0
         self.update = 0
@@ -421,18 +422,23 @@ class Trainer:
         self._observe(obs)
         tracker = EpisodeTracker(env.num_envs)
         episodes: list[dict[str, Any]] = []
-        use_mask = self.variant.sample_masked and not mask_removed
         for _ in range(math.ceil(steps / env.num_envs)):
-            with torch.no_grad():
-                logits = self.model.logits(self._net_input(obs))
-                masks = (
-                    torch.as_tensor(env.action_masks(), device=self.device) if use_mask else None
-                )
-                dist = MaskedMultiCategorical(logits, self.nvec, masks, form=self.cfg.mask_form)
-                actions = dist.mode() if deterministic else dist.sample()
+            actions = self.act(env, obs, mask_removed=mask_removed, deterministic=deterministic)
             obs, reward, done, info = self._step_env(env, actions)
             episodes += tracker.add(reward, info["invalid"], done)
         return episodes
+
+    def act(
+        self, env: MiningVecEnv, obs: np.ndarray, *, mask_removed: bool, deterministic: bool
+    ) -> torch.Tensor:
+        """Actions (N, 8) of the trained policy without learning: the unmasked π if
+        `mask_removed` (or the variant never samples masked), else the masked π^ϖ."""
+        use_mask = self.variant.sample_masked and not mask_removed
+        with torch.no_grad():
+            logits = self.model.logits(self._net_input(obs))
+            masks = torch.as_tensor(env.action_masks(), device=self.device) if use_mask else None
+            log_p, _ = padded_log_probs(self.layout, logits, masks, self.cfg.mask_form)
+            return log_p.argmax(dim=-1) if deterministic else gumbel_sample(log_p)
 
     # ---- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

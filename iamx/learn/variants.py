@@ -45,6 +45,7 @@ from iamx.learn.distributions import (
     MaskForm,
 )
 from iamx.learn.networks import ActorCritic, Arch, make_networks
+from iamx.learn.padded import PaddedLayout, gumbel_sample, padded_log_probs, take
 from iamx.learn.spaces import STUDY_MAPS, parse_hw
 
 __all__ = [
@@ -363,8 +364,13 @@ def sample_actions(
     form: MaskForm | str,
     empty_row_policy: EmptyRowPolicy | str = EmptyRowPolicy.FORM,
     generator: torch.Generator | None = None,
+    fast: bool = True,
 ) -> RolloutSample:
     """Sample from the variant's behaviour policy and return what the rollout stores.
+
+    `fast` (default) samples through the padded layout of iamx/learn/padded.py (the same
+    distribution, tested against the reference path, with a different random stream); False
+    uses `MaskedMultiCategorical` per component (the reference path).
 
     Args:
         logits: (B, sum(nvec)) float from the policy network (no graph is kept).
@@ -377,12 +383,54 @@ def sample_actions(
     The masking-removed evaluation samples π whatever the variant:
     ``MaskedMultiCategorical(logits, nvec, None, form=form).sample()``.
     """
+    if fast and EmptyRowPolicy(empty_row_policy) is EmptyRowPolicy.FORM:
+        return _sample_padded(variant, logits, nvec, mask, form, generator)
     with torch.no_grad():
         dists = _distributions(variant, logits, nvec, mask, form, empty_row_policy)
         behaviour = PolicyKind.MASKED if variant.sample_masked else PolicyKind.UNMASKED
         actions = dists[behaviour].sample(generator)
         logprob = dists[variant.stored_logprob].log_prob(actions, check=False)
     return RolloutSample(actions=actions, logprob=logprob, empty_rows=_empty(dists))
+
+
+_LAYOUTS: dict[tuple[tuple[int, ...], str], PaddedLayout] = {}
+
+
+def _sample_padded(
+    variant: Variant,
+    logits: Tensor,
+    nvec: Sequence[int] | np.ndarray,
+    mask: Tensor | np.ndarray | None,
+    form: MaskForm | str,
+    generator: torch.Generator | None,
+) -> RolloutSample:
+    """`sample_actions` through the padded layout (iamx/learn/padded.py): same distribution,
+    a few torch calls per step instead of ~40; a different random stream (Gumbel-max)."""
+    key = (tuple(int(n) for n in nvec), str(logits.device))
+    layout = _LAYOUTS.get(key) or _LAYOUTS.setdefault(key, PaddedLayout(key[0], logits.device))
+    with torch.no_grad():
+        log_p = {PolicyKind.UNMASKED: None, PolicyKind.MASKED: None}
+        empty = torch.zeros(len(key[0]), logits.shape[0], dtype=torch.bool, device=logits.device)
+        if variant.uses_mask:
+            if mask is None:
+                raise MaskError(f"expected masks for variant {variant.name!r}, actual None")
+            mask = torch.as_tensor(mask, device=logits.device)
+            if mask.dtype != torch.bool or tuple(mask.shape) != (logits.shape[0], layout.total):
+                raise MaskError(
+                    f"expected a torch.bool mask of shape {(logits.shape[0], layout.total)}, "
+                    f"actual {mask.dtype} {tuple(mask.shape)}"
+                )
+            log_p[PolicyKind.MASKED], empty = padded_log_probs(layout, logits, mask, form)
+        for kind in {
+            PolicyKind.MASKED if variant.sample_masked else PolicyKind.UNMASKED,
+            variant.stored_logprob,
+        }:
+            if log_p[kind] is None:
+                log_p[kind] = padded_log_probs(layout, logits, None, form)[0]
+        behaviour = PolicyKind.MASKED if variant.sample_masked else PolicyKind.UNMASKED
+        actions = gumbel_sample(log_p[behaviour], generator)
+        logprob = take(log_p[variant.stored_logprob], actions)
+    return RolloutSample(actions=actions, logprob=logprob, empty_rows=empty)
 
 
 def stored_logprob(

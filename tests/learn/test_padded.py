@@ -1,0 +1,83 @@
+"""The rollout's padded sampler against the reference MaskedMultiCategorical."""
+
+import numpy as np
+import pytest
+import torch
+
+from iamx.learn.distributions import MaskedMultiCategorical, MaskForm
+from iamx.learn.padded import PaddedLayout, gumbel_sample, padded_log_probs, take
+from iamx.learn.variants import get_variant, sample_actions
+
+NVEC = [6, 3, 4, 2]
+
+
+def _batch(seed, empty_rows=True):
+    g = torch.Generator().manual_seed(seed)
+    logits = torch.randn(5, sum(NVEC), generator=g) * 2
+    mask = torch.rand(5, sum(NVEC), generator=g) > 0.4
+    if empty_rows:
+        mask[0, :6] = False  # component 0 of sample 0: an all-zero row
+        mask[3, 9:13] = False
+    return logits, mask
+
+
+@pytest.mark.parametrize("form", [MaskForm.ACTION_PAPER, MaskForm.LOGIT, MaskForm.ACTION])
+@pytest.mark.parametrize("masked", [True, False])
+def test_log_probs_equal_the_reference(form, masked):
+    logits, mask = _batch(0)
+    mask = mask if masked else None
+    layout = PaddedLayout(NVEC)
+    log_p, empty = padded_log_probs(layout, logits, mask, form)
+    ref = MaskedMultiCategorical(logits, NVEC, mask, form=form)
+    for k, ref_k in enumerate(ref.log_probs):
+        n = NVEC[k]
+        valid = torch.isfinite(ref_k) & (ref_k > -1e30)
+        torch.testing.assert_close(log_p[:, k, :n][valid], ref_k[valid], rtol=1e-5, atol=1e-5)
+        assert torch.isinf(log_p[:, k, n:]).all(), "padding must never be sampled"
+    np.testing.assert_array_equal(empty.numpy(), ref.empty_rows.numpy())
+
+
+def test_gumbel_sampling_matches_the_probabilities():
+    logits, mask = _batch(1, empty_rows=False)
+    layout = PaddedLayout(NVEC)
+    log_p, _ = padded_log_probs(
+        layout, logits[:1].repeat(40_000, 1), mask[:1].repeat(40_000, 1), MaskForm.ACTION_PAPER
+    )
+    actions = gumbel_sample(log_p, torch.Generator().manual_seed(2))
+    ref = MaskedMultiCategorical(logits[:1], NVEC, mask[:1], form=MaskForm.ACTION_PAPER)
+    for k, n in enumerate(NVEC):
+        freq = torch.bincount(actions[:, k], minlength=n).float() / len(actions)
+        p = ref.probs[k][0]
+        # 40k draws: a standard error below 0.0025; 5 sigma
+        assert (freq - p).abs().max() < 0.0125, (k, freq, p)
+        assert (freq[p < 1e-20] == 0).all(), "invalid entries are (almost surely) never drawn"
+
+
+@pytest.mark.parametrize("name", ["on-piam", "off-piam", "co-iam", "penalty-0.1", "none"])
+def test_fast_sample_actions_stores_the_reference_log_prob(name):
+    variant = get_variant(name)
+    logits, mask = _batch(3)
+    fast = sample_actions(variant, logits, NVEC, mask, form="action-paper", fast=True)
+    kind = variant.stored_logprob.value
+    ref = MaskedMultiCategorical(
+        logits, NVEC, mask if kind == "masked" else None, form="action-paper"
+    )
+    torch.testing.assert_close(fast.logprob, ref.log_prob(fast.actions), rtol=1e-5, atol=1e-5)
+    if variant.sample_masked:  # sampled from π^ϖ: every non-empty component is valid
+        valid = (
+            ref.is_valid(fast.actions)
+            if kind == "masked"
+            else MaskedMultiCategorical(logits, NVEC, mask, form="action-paper").is_valid(
+                fast.actions
+            )
+        )
+        empty = MaskedMultiCategorical(logits, NVEC, mask, form="action-paper").empty_rows
+        assert (valid | empty).all()
+
+
+def test_take_picks_each_components_entry():
+    log_p = torch.log_softmax(torch.randn(2, 3, 4), -1)
+    actions = torch.tensor([[0, 1, 2], [3, 3, 0]])
+    out = take(log_p, actions)
+    assert out.shape == (3, 2)
+    assert out[1, 0] == log_p[0, 1, 1] and out[0, 1] == log_p[1, 0, 3]

@@ -1,0 +1,182 @@
+"""The PPO loop end to end: every variant on every map, logs, checkpoints, resume, schedule."""
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from mcap.reader import make_reader
+
+from iamx.learn.checkpoint import CheckpointError, load_checkpoint
+from iamx.learn.config import ConfigError, preset_config
+from iamx.learn.ppo import Trainer
+from iamx.runlog import read_run_log
+
+TIMING = {"sps", "rollout_s", "update_s", "mr_s"}
+TINY = dict(num_steps=64, num_minibatches=2, update_epochs=1, mr_steps=32, mr_num_envs=2)
+
+
+def tiny(algo="on-piam", map="4x4", **kw):
+    return preset_config(
+        "paper", algo=algo, map=map, **{**TINY, "seed": 1, "total_steps": 128, **kw}
+    )
+
+
+def messages(run_dir, topic):
+    out = [m.data for m in read_run_log(Path(run_dir) / "run.mcap").messages if m.topic == topic]
+    return [{k: v for k, v in d.items() if k not in TIMING} for d in out]
+
+
+@pytest.mark.parametrize("map_name", ["4x4", "10x10", "16x16", "24x24"])
+@pytest.mark.parametrize("algo", ["on-piam", "off-piam", "co-iam", "penalty-0.01", "none"])
+def test_every_variant_trains_on_every_map(tmp_path, algo, map_name):
+    run = tmp_path / "run dir"
+    # two MR games of 200 steps: one MR episode each
+    result = Trainer(tiny(algo, map_name, total_steps=64, mr_steps=400), run).run()
+    assert result["status"] == "done" and result["global_step"] == 64
+    with open(run / "run.mcap", "rb") as f:  # the mcap library's own reader
+        topics = [channel.topic for _, channel, _ in make_reader(f).iter_messages()]
+    assert topics[0] == "/run/config" and topics.count("/update") == 1
+    masked = algo in ("on-piam", "off-piam", "co-iam")
+    assert topics.count("/episode/mr") == (2 if masked else 0)
+    assert (run / "checkpoints" / "final.pt").exists()
+
+
+def test_penalty_shapes_training_reward_but_logs_raw_return(tmp_path):
+    # 4x4 with 200-step episodes: 400 steps = 2 full episodes per game
+    cfg = tiny("penalty-1", total_steps=400, num_steps=400, mr_eval=False)
+    Trainer(cfg, tmp_path).run()
+    episodes = messages(tmp_path, "/episode/train")
+    assert len(episodes) == 2
+    for ep in episodes:
+        assert ep["r_episode"] >= 0  # logged before the penalty of -1 per invalid action
+        assert ep["a_null"] + ep["a_busy"] + ep["a_owner"] > 0
+        assert ep["length"] == 200
+
+
+def test_lr_anneals_to_zero_on_the_overshooting_update(tmp_path):
+    cfg = tiny(total_steps=200, num_steps=64)  # 4 updates: t = 64, 128, 192, 256 > 200
+    Trainer(cfg, tmp_path).run()
+    lrs = [u["lr"] for u in messages(tmp_path, "/update")]
+    expected = [3e-4 * max(0.0, 1 - t / 200) for t in (64, 128, 192, 256)]
+    np.testing.assert_allclose(lrs, expected)
+    assert lrs[-1] == 0.0
+
+
+def test_same_seed_same_metrics_other_seed_not(tmp_path):
+    for name, seed in (("a", 1), ("b", 1), ("c", 2)):
+        Trainer(tiny(total_steps=256, seed=seed), tmp_path / name).run()
+    for topic in ("/episode/train", "/episode/mr", "/update"):
+        assert messages(tmp_path / "a", topic) == messages(tmp_path / "b", topic)
+    assert messages(tmp_path / "a", "/update") != messages(tmp_path / "c", "/update")
+
+
+def test_training_episodes_are_full_episodes_only(tmp_path):
+    # 2048-step rollouts reset each time: 10 episodes + a 48-step tail that is not logged
+    cfg = tiny(total_steps=4096, num_steps=2048, num_minibatches=8, mr_eval=False)
+    Trainer(cfg, tmp_path).run()
+    eps = messages(tmp_path, "/episode/train")
+    assert len(eps) == 20 and all(e["length"] == 200 for e in eps)
+    assert [e["step"] for e in eps[:3]] == [200, 400, 600]
+    assert eps[10]["step"] == 2048 + 200
+
+
+def test_checkpoint_is_data_only(tmp_path):
+    Trainer(tiny(), tmp_path).run()
+    state = torch.load(tmp_path / "checkpoints" / "final.pt", weights_only=True)
+    assert state["global_step"] == 128 and "model" in state and "rng" in state
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, ("echo pwned > " + str(tmp_path / "pwned"),))
+
+    evil = tmp_path / "evil.pt"
+    evil.write_bytes(pickle.dumps({"model": Evil()}))
+    with pytest.raises(CheckpointError, match="not a loadable iamx checkpoint"):
+        load_checkpoint(evil)
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_resume_refuses_a_checkpoint_of_another_config(tmp_path):
+    Trainer(tiny(total_steps=256, checkpoint_interval=1), tmp_path).run()
+    (tmp_path / "checkpoints" / "final.pt").unlink()
+    with pytest.raises(ValueError, match="another config; differing fields"):
+        Trainer(tiny(total_steps=256, gamma=0.9), tmp_path).run()
+
+
+def test_bad_config_names_valid_keys():
+    with pytest.raises(ConfigError, match=r"unknown key 'num_step' \(did you mean 'num_steps'\?\)"):
+        preset_config("paper", num_step=3)
+    with pytest.raises(ConfigError, match="unknown preset 'papr'"):
+        preset_config("papr")
+
+
+def _train_cmd(out, steps):
+    return [
+        sys.executable,
+        "-m",
+        "iamx",
+        "train",
+        "--algo",
+        "off-piam",
+        "--map",
+        "4x4",
+        "--seed",
+        "3",
+        "--steps",
+        str(steps),
+        "--threads",
+        "1",
+        "--quiet",
+        "--out",
+        str(out),
+        "--set",
+        "num_steps=128",
+        "--set",
+        "num_minibatches=2",
+        "--set",
+        "update_epochs=2",
+        "--set",
+        "mr_steps=64",
+        "--set",
+        "checkpoint_interval=2",
+        "--set",
+        "mr_num_envs=2",
+    ]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kill_after_update", [3, 6])
+def test_sigkill_then_resume_continues_without_gap_or_duplicate(tmp_path, kill_after_update):
+    steps = 128 * 10
+    subprocess.run(_train_cmd(tmp_path / "whole", steps), check=True, timeout=300)
+    out = tmp_path / "killed run"
+    proc = subprocess.Popen(_train_cmd(out, steps))
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        try:
+            if json.loads((out / "progress.json").read_text())["update"] >= kill_after_update:
+                break
+        except (FileNotFoundError, json.JSONDecodeError):
+            pass
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (out / "checkpoints" / "final.pt").exists()
+    partial = messages(out, "/update")
+    assert kill_after_update <= len(partial) < 10
+    done = subprocess.run(
+        _train_cmd(out, steps), check=True, timeout=300, capture_output=True, text=True
+    )
+    assert "resumed from step" in done.stdout
+    for topic in ("/episode/train", "/episode/mr", "/update"):
+        assert messages(out, topic) == messages(tmp_path / "whole", topic), topic
+    resumes = messages(out, "/run/resume")
+    assert len(resumes) == 1 and resumes[0]["step"] % 256 == 0
