@@ -55,3 +55,115 @@ def format_env_results(results: list[EnvBenchResult]) -> str:
             f"{100 * r.mask_sample_fraction:.0f}% |"
         )
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class TrainBenchResult:
+    map: str
+    preset: str
+    threads: int
+    updates: int  # timed updates (after one warm-up update)
+    batch: int  # training steps per update
+    rollout_s: float  # per update, means over the timed updates
+    update_s: float
+    mr_s: float
+    other_s: float  # logging, checkpoints, GAE: what the three phases leave
+    floor_s: float  # bare forward/backward/optimiser passes of one update
+
+    @property
+    def total_s(self) -> float:
+        return self.rollout_s + self.update_s + self.mr_s + self.other_s
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.batch / self.total_s
+
+
+def bench_train(
+    map_name: str, preset: str = "paper", threads: int = 1, updates: int = 2, algo: str = "on-piam"
+) -> TrainBenchResult:
+    """Train `updates` + 1 updates of `preset` on `map_name` and time each phase; then time the
+    compute floor of one update on the same batch shapes."""
+    import tempfile
+
+    import torch
+
+    from iamx.learn.config import preset_config
+    from iamx.learn.ppo import Trainer
+    from iamx.runlog import read_run_log
+
+    torch.set_num_threads(threads)
+    probe = preset_config(preset, algo=algo, map=map_name)
+    cfg = probe.replace(
+        total_steps=(updates + 1) * probe.batch_size,
+        checkpoint_interval=10**6,
+        torch_threads=threads,
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        trainer = Trainer(cfg, tmp)
+        trainer.run()
+        wall = time.perf_counter() - start
+        msgs = read_run_log(f"{tmp}/run.mcap").updates[1:]  # drop the warm-up update
+        floor = compute_floor(trainer, repeats=1)
+    del wall
+    mean = {k: sum(m[k] for m in msgs) / len(msgs) for k in ("rollout_s", "update_s", "mr_s")}
+    total = sum(cfg.batch_size / m["sps"] for m in msgs) / len(msgs)
+    other = total - sum(mean.values())
+    return TrainBenchResult(
+        map_name,
+        preset,
+        threads,
+        len(msgs),
+        cfg.batch_size,
+        mean["rollout_s"],
+        mean["update_s"],
+        mean["mr_s"],
+        max(0.0, other),
+        floor,
+    )
+
+
+def compute_floor(trainer: object, repeats: int = 1) -> float:
+    """Seconds for one update's bare passes: for each minibatch of each epoch, forward the
+    networks on random observations of the minibatch's shape, backpropagate a trivial loss and
+    step the optimisers (clip included). No distributions, no PPO loss, no indexing."""
+    import torch
+    from torch import nn
+
+    cfg, model = trainer.cfg, trainer.model  # type: ignore[attr-defined]
+    obs = torch.randn(cfg.minibatch_size, 27, *trainer.hw, device=trainer.device)  # type: ignore[attr-defined]
+    optimizers = trainer.optimizers  # type: ignore[attr-defined]
+    groups = trainer.param_groups  # type: ignore[attr-defined]
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(cfg.update_epochs * cfg.num_minibatches):
+            logits, value = model(obs)
+            losses = (
+                {"shared": logits.square().mean() + value.square().mean()}
+                if "shared" in optimizers
+                else {"policy": logits.square().mean(), "value": value.square().mean()}
+            )
+            for name, loss in losses.items():
+                optimizers[name].zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(groups[name], cfg.max_grad_norm)
+                optimizers[name].step()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def format_train_results(results: list[TrainBenchResult]) -> str:
+    lines = [
+        "| map | preset | threads | steps/s | rollout s | MR eval s | update s | other s "
+        "| compute floor s | update / floor |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r.map} | {r.preset} | {r.threads} | {r.steps_per_second:,.0f} | "
+            f"{r.rollout_s:.2f} | {r.mr_s:.2f} | {r.update_s:.2f} | {r.other_s:.2f} | "
+            f"{r.floor_s:.2f} | {r.update_s / r.floor_s:.2f} |"
+        )
+    return "\n".join(lines)

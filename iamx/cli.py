@@ -204,6 +204,20 @@ def _cmd_verify_gradients(args: argparse.Namespace) -> int:
     return main_verify_gradients(args.rest)
 
 
+def _cmd_bench_train(args: argparse.Namespace) -> int:
+    from iamx.bench import bench_train, format_train_results
+
+    results = []
+    for m in args.map:
+        for preset in args.preset:
+            results.append(
+                bench_train(m, preset, threads=args.threads, updates=args.updates, algo=args.algo)
+            )
+            print(f"  {m} {preset}: {results[-1].steps_per_second:,.0f} steps/s", file=sys.stderr)
+    print(format_train_results(results))
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="iamx", description="Invalid action masking experiments on native μRTS mining."
@@ -311,6 +325,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=200_000,
         help="environment steps to time per batch size (default 200000)",
     )
+    p = bench_sub.add_parser("train", help="training steps/s by phase, and the compute floor")
+    p.set_defaults(fn=_cmd_bench_train)
+    p.add_argument("--map", nargs="+", default=["10x10"])
+    p.add_argument("--preset", nargs="+", default=["paper"])
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
+    p.add_argument("--updates", type=int, default=2, help="timed updates, after one warm-up")
+    p.add_argument("--algo", default="on-piam")
     return parser
 
 
