@@ -32,7 +32,8 @@ With the default ``EmptyRowPolicy.FORM`` each form does what its arithmetic impl
 * ``ACTION``: 0/0 by its arithmetic; defined here as the unmasked π_k, the limit of the paper's
   trick, so that ``ACTION`` and ``ACTION_PAPER`` agree everywhere.
 
-The entropy on an empty row is the entropy of the distribution actually used for that row.
+The entropy on an empty row is 0 in ``ACTION_PAPER`` (the study sums p log p over valid entries
+only, and there are none) and the entropy of the distribution actually used in the other forms.
 
 Probability-route caveat (``ACTION``): the probabilities are computed before masking, so if every
 valid entry's softmax probability underflows (logit gaps above ~87 in float32) the row has no
@@ -199,9 +200,13 @@ class MaskedMultiCategorical:
             log_p, p = self._masked_component(lk, mk, ek)
             self._log_probs.append(log_p)
             self._probs.append(p)
-            # Entropy sums over the valid entries (SPEC B); on an empty row, over every entry of
-            # the distribution that row actually uses.
-            self._support.append(mk | ek[:, None])
+            # Entropy sums over the valid entries (SPEC B). On an empty row the paper form keeps
+            # the study's `where(mask, p log p, 0)`: no valid entry, entropy 0 (quirk reproduced
+            # on purpose); the other forms sum over the distribution that row actually uses.
+            paper = (
+                self.form is MaskForm.ACTION_PAPER and self.empty_row_policy is EmptyRowPolicy.FORM
+            )
+            self._support.append(mk if paper else mk | ek[:, None])
 
     # -- construction helpers -------------------------------------------------------------------
 

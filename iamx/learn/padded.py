@@ -84,3 +84,20 @@ def gumbel_sample(log_p: Tensor, generator: torch.Generator | None = None) -> Te
 def take(log_p: Tensor, actions: Tensor) -> Tensor:
     """Per-component log-probability of actions (B, K) -> (K, B)."""
     return log_p.gather(2, actions[..., None]).squeeze(2).T
+
+
+def padded_entropy(
+    layout: PaddedLayout, log_p: Tensor, mask: Tensor | None, form: MaskForm | str
+) -> Tensor:
+    """Per-component entropy (K, B) of padded log-probabilities, over the entries that count:
+    every real entry unmasked; the valid entries masked (on an empty row: none in the paper
+    form, as the study's `where(mask, p log p, 0)`; the row's whole distribution otherwise)."""
+    if mask is None:
+        support = layout.real.expand_as(log_p)
+    else:
+        m = layout.gather(mask, False)
+        support = m if MaskForm(form) is MaskForm.ACTION_PAPER else m | ~m.any(-1, keepdim=True)
+        support = support & layout.real
+    # double where: 0 * (-inf) would be NaN forwards and backwards
+    safe = torch.where(support, log_p, 0.0)
+    return -(safe.exp() * safe * support).sum(-1).T

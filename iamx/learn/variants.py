@@ -45,7 +45,13 @@ from iamx.learn.distributions import (
     MaskForm,
 )
 from iamx.learn.networks import ActorCritic, Arch, make_networks
-from iamx.learn.padded import PaddedLayout, gumbel_sample, padded_log_probs, take
+from iamx.learn.padded import (
+    PaddedLayout,
+    gumbel_sample,
+    padded_entropy,
+    padded_log_probs,
+    take,
+)
 from iamx.learn.spaces import STUDY_MAPS, parse_hw
 
 __all__ = [
@@ -396,6 +402,57 @@ def sample_actions(
 _LAYOUTS: dict[tuple[tuple[int, ...], str], PaddedLayout] = {}
 
 
+def _layout(nvec: Sequence[int] | np.ndarray, device: torch.device) -> PaddedLayout:
+    key = (tuple(int(n) for n in nvec), str(device))
+    return _LAYOUTS.get(key) or _LAYOUTS.setdefault(key, PaddedLayout(key[0], device))
+
+
+def _policy_terms_padded(
+    variant: Variant,
+    logits: Tensor,
+    nvec: Sequence[int] | np.ndarray,
+    actions: Tensor,
+    old_logprob: Tensor,
+    mask: Tensor | np.ndarray | None,
+    form: MaskForm | str,
+    ratio_mode: RatioMode | str,
+) -> PolicyTerms:
+    """`policy_terms` through the padded layout: the same values (tested against the reference
+    path) with a handful of torch calls per minibatch instead of ~60."""
+    layout = _layout(nvec, logits.device)
+    batch = logits.shape[0]
+    if tuple(old_logprob.shape) != (len(layout.nvec), batch):
+        raise ValueError(
+            f"expected stored log-probs per component (K, B) = {(len(layout.nvec), batch)}, "
+            f"actual {tuple(old_logprob.shape)}"
+        )
+    log_p: dict[PolicyKind, Tensor] = {}
+    masks = {PolicyKind.UNMASKED: None, PolicyKind.MASKED: None}
+    empty = torch.zeros(len(layout.nvec), batch, dtype=torch.bool, device=logits.device)
+    if variant.uses_mask:
+        if mask is None:
+            raise MaskError(f"expected masks for variant {variant.name!r}, actual None")
+        masks[PolicyKind.MASKED] = mask = torch.as_tensor(mask, device=logits.device)
+        log_p[PolicyKind.MASKED], empty = padded_log_probs(layout, logits, mask, form)
+    for kind in (variant.ratio_numerator, variant.entropy):
+        if kind not in log_p:
+            log_p[kind] = padded_log_probs(layout, logits, None, form)[0]
+    new_logprob = take(log_p[variant.ratio_numerator], actions)
+    entropy = padded_entropy(layout, log_p[variant.entropy], masks[variant.entropy], form)
+    if RatioMode(ratio_mode) is RatioMode.JOINT:
+        logratio = new_logprob.sum(dim=0) - old_logprob.sum(dim=0)
+        entropy = entropy.sum(dim=0)
+    else:
+        logratio = new_logprob - old_logprob
+    return PolicyTerms(
+        ratio=logratio.exp(),
+        logratio=logratio,
+        entropy=entropy,
+        new_logprob=new_logprob,
+        empty_rows=empty,
+    )
+
+
 def _sample_padded(
     variant: Variant,
     logits: Tensor,
@@ -406,11 +463,12 @@ def _sample_padded(
 ) -> RolloutSample:
     """`sample_actions` through the padded layout (iamx/learn/padded.py): same distribution,
     a few torch calls per step instead of ~40; a different random stream (Gumbel-max)."""
-    key = (tuple(int(n) for n in nvec), str(logits.device))
-    layout = _LAYOUTS.get(key) or _LAYOUTS.setdefault(key, PaddedLayout(key[0], logits.device))
+    layout = _layout(nvec, logits.device)
     with torch.no_grad():
         log_p = {PolicyKind.UNMASKED: None, PolicyKind.MASKED: None}
-        empty = torch.zeros(len(key[0]), logits.shape[0], dtype=torch.bool, device=logits.device)
+        empty = torch.zeros(
+            len(layout.nvec), logits.shape[0], dtype=torch.bool, device=logits.device
+        )
         if variant.uses_mask:
             if mask is None:
                 raise MaskError(f"expected masks for variant {variant.name!r}, actual None")
@@ -461,6 +519,7 @@ def policy_terms(
     ratio_mode: RatioMode | str = RatioMode.PER_COMPONENT,
     empty_row_policy: EmptyRowPolicy | str = EmptyRowPolicy.FORM,
     check: bool = True,
+    fast: bool = True,
 ) -> PolicyTerms:
     """PPO ratio and entropy of one minibatch for a variant (a pure function of its inputs).
 
@@ -478,6 +537,10 @@ def policy_terms(
     Returns:
         :class:`PolicyTerms`; feed it to :func:`iamx.learn.losses.policy_loss`.
     """
+    if fast and EmptyRowPolicy(empty_row_policy) is EmptyRowPolicy.FORM:
+        return _policy_terms_padded(
+            variant, logits, nvec, actions, old_logprob, mask, form, ratio_mode
+        )
     dists = _distributions(variant, logits, nvec, mask, form, empty_row_policy)
     num_k, batch = len(dists[PolicyKind.UNMASKED].nvec), logits.shape[0]
     if not isinstance(old_logprob, Tensor) or tuple(old_logprob.shape) != (num_k, batch):

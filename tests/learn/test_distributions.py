@@ -199,7 +199,9 @@ def test_empty_row_action_forms_give_back_the_unmasked_distribution(form):
     full = MaskedMultiCategorical(logits, nvec, None, form=form)
     torch.testing.assert_close(d.probs[0][0], full.probs[0][0], rtol=1e-12, atol=0)
     torch.testing.assert_close(d.probs[1][1], full.probs[1][1], rtol=1e-12, atol=0)
-    assert d.entropy()[0, 0].item() == pytest.approx(full.entropy()[0, 0].item(), rel=1e-12)
+    # The study's entropy sums over valid entries only: none on an empty row, so 0 there.
+    expected = 0.0 if form is MaskForm.ACTION_PAPER else full.entropy()[0, 0].item()
+    assert d.entropy()[0, 0].item() == pytest.approx(expected, rel=1e-12)
     # The non-empty rows stay masked.
     assert d.probs[0][1][1].item() == pytest.approx(0.0, abs=1e-37)
 

@@ -45,10 +45,14 @@ def test_16x16_quirk_masked_and_penalty_networks_differ():
     penalty = make_networks("16x16", get_variant("penalty-0.1").paper_arch)
     assert masked.trunk_name == "conv3-conv3" == make_networks("10x10").trunk_name
     assert penalty.trunk_name == "conv3-pool2-conv3"
+    # the study's MaxPool(1) is the identity, built as nn.Identity (bit-identical, faster)
     pools = [
-        m.kernel_size for m in penalty.policy_net.trunk.modules() if isinstance(m, nn.MaxPool2d)
+        m.kernel_size if isinstance(m, nn.MaxPool2d) else 1
+        for m in penalty.policy_net.trunk.modules()
+        if isinstance(m, nn.MaxPool2d | nn.Identity)
     ]
     assert pools == [2, 1]
+    assert [b.pool for b in penalty.policy_net.trunk.blocks] == [2, 1]
     # One architecture for all variants: pass the same arch (or a trunk) to every variant.
     forced = make_networks("16x16", Arch.PAPER_MASKED)
     assert forced.trunk_name == masked.trunk_name

@@ -81,3 +81,29 @@ def test_take_picks_each_components_entry():
     out = take(log_p, actions)
     assert out.shape == (3, 2)
     assert out[1, 0] == log_p[0, 1, 1] and out[0, 1] == log_p[1, 0, 3]
+
+
+@pytest.mark.parametrize("form", ["action-paper", "logit", "action"])
+@pytest.mark.parametrize("ratio_mode", ["component", "joint"])
+@pytest.mark.parametrize("name", ["on-piam", "off-piam", "co-iam", "penalty-0.1"])
+def test_fast_policy_terms_equal_the_reference_with_gradients(name, ratio_mode, form):
+    from iamx.learn.variants import policy_terms
+
+    variant = get_variant(name)
+    base, mask = _batch(4)
+    actions = sample_actions(variant, base, NVEC, mask, form=form).actions
+    old = torch.randn(len(NVEC), base.shape[0]) * 0.1 - 1.0
+    out = {}
+    for fast in (True, False):
+        logits = base.clone().requires_grad_(True)
+        terms = policy_terms(
+            variant, logits, NVEC, actions, old, mask, form=form, ratio_mode=ratio_mode, fast=fast
+        )
+        (terms.ratio.sum() + terms.entropy.sum()).backward()
+        out[fast] = (terms, logits.grad)
+    (fast_terms, fast_grad), (ref_terms, ref_grad) = out[True], out[False]
+    for field in ("ratio", "logratio", "entropy", "new_logprob"):
+        torch.testing.assert_close(
+            getattr(fast_terms, field), getattr(ref_terms, field), rtol=1e-5, atol=1e-5
+        )
+    torch.testing.assert_close(fast_grad, ref_grad, rtol=1e-4, atol=1e-5)
