@@ -114,6 +114,11 @@ class Trainer:
         self.variant: Variant = get_variant(cfg.algo)
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
+        # The paper mask form leaves invalid probabilities ~1e-38: subnormal floats, whose
+        # arithmetic is ~100x slower on x86 CPUs and made the update's backward 1.6x slower.
+        # Flushing them to zero changes no normal-range value (anything added to 1e-38 in float32
+        # rounds away anyway).
+        torch.set_flush_denormal(True)
         self.device = torch.device(cfg.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError("device 'cuda' requested, but torch sees no CUDA device here")
