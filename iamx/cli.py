@@ -149,6 +149,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from iamx.runner.sweep import SweepOptions, sweep_main
+
+    options = SweepOptions(
+        results=Path(args.results) if args.results else None,
+        jobs=args.jobs,
+        retries=args.retries,
+        force=args.force,
+        executor=args.executor,
+        address=args.address,
+        cpus_per_run=args.cpus_per_run,
+        gpus_per_run=args.gpus_per_run,
+        dry_run=args.dry_run,
+    )
+    return sweep_main(args.grid, options)
+
+
 def _cmd_summary(args: argparse.Namespace) -> int:
     import json
 
@@ -256,6 +273,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, help="run directory (run.mcap, checkpoints/)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = add("sweep", _cmd_sweep, "train every run of a grid file, resumably (local or Ray)")
+    p.add_argument("grid", help="grid file (TOML), e.g. experiments/paper.toml")
+    p.add_argument("--results", help="results directory (default: results/<grid name>)")
+    p.add_argument("--jobs", type=int, help="runs at once (default: cores; ray: what fits)")
+    p.add_argument(
+        "--retries", type=int, default=1, help="extra attempts for a failed run (default 1)"
+    )
+    p.add_argument(
+        "--force", action="store_true", help="retrain existing runs whose config changed"
+    )
+    p.add_argument(
+        "--executor", choices=["local", "ray"], default="local", help="where runs execute"
+    )
+    p.add_argument("--address", help="Ray cluster HOST:PORT (default: a local Ray instance)")
+    p.add_argument("--cpus-per-run", type=float, help="Ray CPUs (and torch threads) per run")
+    p.add_argument("--gpus-per-run", type=float, help="Ray GPUs per run (default 0)")
+    p.add_argument("--dry-run", action="store_true", help="list the runs and their state")
+    p.epilog = (
+        "Run the same command again to resume: done runs are skipped, interrupted ones continue "
+        "from their checkpoints, failed ones are retried. Exit status: 0 all runs done, 1 some "
+        "failed, 2 refused (bad grid, changed configs, results locked), 130 interrupted."
+    )
 
     p = add("summary", _cmd_summary, "a run's Table 2 metrics, training and MR episodes")
     p.add_argument("run_dir")

@@ -1,0 +1,41 @@
+"""Exec a command that the kernel kills when its parent dies (Linux ``PR_SET_PDEATHSIG``).
+
+Usage: ``python _die_with_parent.py PARENT_PID PROGRAM [ARG...]``.
+
+Run as a *script*, not ``-m``, so it imports nothing of iamx (it starts in ~20 ms). It asks the
+kernel to send SIGKILL when the thread that forked it exits, checks that the parent it was given
+is still its parent (otherwise the parent died before the request and no signal will ever come),
+then replaces itself with PROGRAM: the death signal survives ``execve``, so PROGRAM itself dies
+with the sweep (or the Ray worker) that started it, even when that one is SIGKILLed.
+
+Why not ``preexec_fn``: Python documents it as unsafe in a process with threads (the child can
+deadlock between fork and exec), and both a sweep (tqdm's monitor) and a Ray worker (gRPC) have
+threads. Here the request runs in a fresh, single-threaded interpreter.
+
+On other systems there is no ``prctl``; the command is exec'd as is (children then share only the
+sweep's process group, which a terminal's Ctrl-C still reaches).
+"""
+
+import os
+import signal
+import sys
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def main() -> None:
+    parent, argv = int(sys.argv[1]), sys.argv[2:]
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            err = ctypes.get_errno()
+            sys.exit(f"iamx: prctl(PR_SET_PDEATHSIG) failed: {os.strerror(err)}")
+        if os.getppid() != parent:
+            sys.exit(f"iamx: parent {parent} died before its run started; not starting it")
+    os.execv(argv[0], argv)
+
+
+if __name__ == "__main__":
+    main()

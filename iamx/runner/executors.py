@@ -1,0 +1,475 @@
+"""Where runs execute: a local process pool or a Ray cluster, behind one small interface.
+
+Both executors run exactly the same thing for a run — the subprocess
+
+    python -m iamx train --config RUN_DIR/config.json --out RUN_DIR --quiet --threads T
+
+with stdout and stderr appended to ``RUN_DIR/train.log`` — so a run's resume semantics (the
+train command continues from its checkpoint and truncates its log back to it) are identical
+everywhere, and the sweep (manifest, progress, retries, resume) is one piece of code that only
+sees :class:`Executor`. The interface is poll-based: the sweep submits jobs while
+:meth:`Executor.capacity` allows, then collects :class:`JobOutcome` s from :meth:`Executor.wait`.
+
+Children die with their parent: each train process is started through
+``_die_with_parent.py``, which sets Linux's ``PR_SET_PDEATHSIG`` (SIGKILL) and then execs the
+train command, so a SIGKILLed sweep (or Ray worker) takes its runs with it instead of leaving
+them to write into a directory that the next sweep will also write into. They also stay in the
+sweep's process group, so Ctrl-C in a terminal reaches them.
+
+Ray (``pip install 'iamx[ray]'``) is imported only by :class:`RayExecutor`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+__all__ = [
+    "EXECUTORS",
+    "Executor",
+    "ExecutorError",
+    "JobOutcome",
+    "LocalExecutor",
+    "RayExecutor",
+    "TrainJob",
+    "available_cores",
+    "child_env",
+    "log_tail",
+    "train_command",
+]
+
+#: ``--executor`` choices.
+EXECUTORS = ("local", "ray")
+TRAIN_LOG = "train.log"
+TRAIN_MODULE = "iamx"  # python -m iamx: the `iamx` command, with this interpreter
+_WRAPPER = Path(__file__).with_name("_die_with_parent.py")
+_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+class ExecutorError(RuntimeError):
+    """An executor that cannot be used here (Ray missing, cluster unreachable, no resources)."""
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One attempt of one run, as an executor needs it (plain data: Ray ships it to a worker)."""
+
+    run_id: str
+    run_dir: Path
+    """Absolute; holds config.json. On a cluster, a path every node sees."""
+    threads: int
+    """torch threads (and OMP/MKL/NUMBA threads) of the train process."""
+    attempt: int
+    """1 for a run's first start (counted over all sweeps), for the train.log header."""
+
+
+@dataclass(frozen=True)
+class JobOutcome:
+    """How an attempt ended. Success is decided by the sweep: returncode 0 *and* final.pt."""
+
+    run_id: str
+    returncode: int | None
+    """The train process's exit status (negative: killed by that signal); None when it was
+    never seen to exit (its Ray task failed; see `detail`)."""
+    detail: str | None = None
+    """Why there is no returncode (e.g. the Ray worker died more than max_retries times)."""
+    host: str | None = None
+    wall_s: float = 0.0
+
+
+# ---- the train subprocess, shared by both executors ------------------------------------------
+
+
+def train_command(job: TrainJob, *, parent_pid: int | None = None) -> list[str]:
+    """argv of one attempt: the train command, behind the die-with-parent wrapper on Linux."""
+    cmd = [
+        sys.executable,
+        "-m",
+        TRAIN_MODULE,
+        "train",
+        "--config",
+        str(job.run_dir / "config.json"),
+        "--out",
+        str(job.run_dir),
+        "--quiet",
+        "--threads",
+        str(job.threads),
+    ]
+    if sys.platform.startswith("linux"):
+        # -I -S: the wrapper needs only the standard library; start it fast and isolated.
+        pid = os.getpid() if parent_pid is None else parent_pid
+        cmd = [sys.executable, "-I", "-S", str(_WRAPPER), str(pid), *cmd]
+    return cmd
+
+
+def child_env(threads: int, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a train process: thread pools sized to its share of the cores, so
+    parallel runs do not oversubscribe the machine (each pool would otherwise take them all)."""
+    env = dict(os.environ if base is None else base)
+    for var in _THREAD_VARS:
+        env[var] = str(threads)
+    # OpenMP threads that wait by spinning collapse when the cores are busy (another sweep, a
+    # colleague's job): a 2-thread smoke run took 82 s spinning vs 25 s passive on a loaded
+    # 2-core machine. Results do not depend on it; a value the user set is kept.
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    env["PYTHONUNBUFFERED"] = "1"  # a killed run's last words still reach train.log
+    return env
+
+
+def _open_log(job: TrainJob, cmd: list[str], executor: str) -> Any:
+    """train.log, appended to (earlier attempts stay readable), with a header per attempt."""
+    log = open(job.run_dir / TRAIN_LOG, "ab")  # closed by the caller once the child has it
+    header = (
+        f"\n=== iamx sweep: attempt {job.attempt} of {job.run_id} on {socket.gethostname()} "
+        f"({executor}), {time.strftime('%Y-%m-%d %H:%M:%S')}\n=== {cmd!r}\n"
+    )
+    log.write(header.encode())
+    log.flush()
+    return log
+
+
+def log_tail(run_dir: Path, lines: int = 15) -> str:
+    """The last `lines` lines of the latest attempt in a run's train.log ("" if none)."""
+    try:
+        data = (run_dir / TRAIN_LOG).read_bytes()[-64_000:]
+    except OSError:
+        return ""
+    text = data.decode("utf-8", errors="replace")
+    text = text.rsplit("\n=== iamx sweep: attempt", 1)[-1]
+    body = [ln for ln in text.splitlines()[1:] if not ln.startswith("=== ")]
+    return "\n".join(body[-lines:]).strip()
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity, which a cluster scheduler narrows;
+    os.cpu_count() would count the whole machine)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+# ---- the interface ---------------------------------------------------------------------------
+
+
+class Executor(ABC):
+    """Runs :class:`TrainJob` s; used as a context manager (``__exit__`` stops what still runs)."""
+
+    name: str
+
+    @abstractmethod
+    def capacity(self) -> int:
+        """How many jobs may be in flight now (the sweep submits while fewer are)."""
+
+    @abstractmethod
+    def threads_per_run(self) -> int:
+        """torch threads a new run gets on this executor."""
+
+    @abstractmethod
+    def submit(self, job: TrainJob) -> None:
+        """Start one attempt (returns at once)."""
+
+    @abstractmethod
+    def wait(self, timeout: float) -> list[JobOutcome]:
+        """Attempts that ended, waiting up to `timeout` seconds for the first one."""
+
+    @abstractmethod
+    def in_flight(self) -> int:
+        """Jobs submitted and not yet returned by :meth:`wait`."""
+
+    @abstractmethod
+    def shutdown(self) -> None:
+        """Stop every job still in flight (their runs resume on the next sweep)."""
+
+    def describe(self) -> str:
+        """One line for the sweep's header."""
+        return self.name
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.shutdown()
+
+
+# ---- local: a pool of subprocesses ---------------------------------------------------------
+
+
+class LocalExecutor(Executor):
+    """Up to `jobs` train processes at once on this machine, each with cores // jobs threads."""
+
+    name = "local"
+
+    def __init__(self, jobs: int | None = None, *, cores: int | None = None) -> None:
+        self.cores = cores or available_cores()
+        self.jobs = jobs or self.cores
+        if self.jobs < 1:
+            raise ExecutorError(f"--jobs must be >= 1, got {self.jobs}")
+        self._procs: dict[str, tuple[subprocess.Popen[bytes], float]] = {}
+
+    def capacity(self) -> int:
+        return self.jobs
+
+    def threads_per_run(self) -> int:
+        return max(1, self.cores // self.jobs)
+
+    def describe(self) -> str:
+        return f"local, {self.jobs} at once, {_plural(self.threads_per_run(), 'thread')} each"
+
+    def submit(self, job: TrainJob) -> None:
+        cmd = train_command(job)
+        log = _open_log(job, cmd, self.name)
+        try:
+            proc = subprocess.Popen(
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=child_env(job.threads),
+            )
+        finally:
+            log.close()  # the child has its own copy of the descriptor
+        self._procs[job.run_id] = (proc, time.monotonic())
+
+    def wait(self, timeout: float) -> list[JobOutcome]:
+        deadline = time.monotonic() + timeout
+        while True:
+            done = []
+            for run_id, (proc, t0) in list(self._procs.items()):
+                if proc.poll() is not None:
+                    del self._procs[run_id]
+                    done.append(
+                        JobOutcome(
+                            run_id,
+                            proc.returncode,
+                            None,
+                            socket.gethostname(),
+                            time.monotonic() - t0,
+                        )
+                    )
+            if done or not self._procs or time.monotonic() >= deadline:
+                return done
+            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
+
+    def in_flight(self) -> int:
+        return len(self._procs)
+
+    def shutdown(self) -> None:
+        # SIGTERM first (Python's default action ends the run at once; its checkpoint and the
+        # log's resume truncation make that safe), SIGKILL whatever is still there after 10 s.
+        for proc, _ in self._procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        deadline = time.monotonic() + 10
+        for proc, _ in self._procs.values():
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self._procs.clear()
+
+
+# ---- Ray: one remote task per attempt ---------------------------------------------------------
+
+
+def _ray_train_task(job: TrainJob) -> JobOutcome:
+    """Body of the Ray task: the same train subprocess, on whichever node Ray chose.
+
+    The subprocess dies with this worker (PR_SET_PDEATHSIG on the worker's pid), so when Ray
+    kills or loses the worker, no orphan keeps writing; Ray then retries the task (max_retries)
+    and the new train process resumes from the run's checkpoint.
+    """
+    t0 = time.monotonic()
+    cmd = train_command(job, parent_pid=os.getpid())
+    log = _open_log(job, cmd, "ray")
+    try:
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=child_env(job.threads),
+        )
+    finally:
+        log.close()
+    returncode = proc.wait()
+    return JobOutcome(job.run_id, returncode, None, socket.gethostname(), time.monotonic() - t0)
+
+
+def _check_reachable(address: str, timeout: float = 10.0) -> None:
+    """Fail fast for a HOST:PORT nobody listens on: ray.init would retry it for minutes."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", ray://…: let Ray interpret it
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as e:
+        raise ExecutorError(
+            f"cannot connect to the Ray cluster at {address}: {e.strerror or e}. Start it with "
+            f"`ray start --head --port={port}` there, or check --address"
+        ) from None
+
+
+class RayExecutor(Executor):
+    """Each attempt is a Ray task with `cpus_per_run` CPUs and `gpus_per_run` GPUs.
+
+    `address`: "HOST:PORT" of a running cluster (``ray start --head``), or None to start a
+    private one-machine Ray instance (or join the one ``RAY_ADDRESS`` names). Recent Ray (2.61
+    here) authenticates with a token: the driver needs the cluster's (``RAY_AUTH_TOKEN`` or
+    ``~/.ray/auth_token``), and a private instance writes a new ``~/.ray/auth_token`` if there
+    is none. Ray's own `max_retries` re-runs a task whose worker died (node lost, OOM-killed,
+    preempted); a train process that *exits* with an error is a failed attempt, retried by the
+    sweep's ``--retries``.
+
+    **Shared storage**: the results directory must be a path that every node sees, under the
+    same name (NFS, a parallel filesystem, a bind mount...): a task writes its run directory
+    wherever Ray placed it, the next attempt of that run may land on another node and must find
+    the checkpoint, and the sweep reads progress.json and final.pt from the driver. Every node
+    also needs the same Python environment with iamx installed (the task runs
+    ``python -m iamx train`` with the worker's interpreter), and map files named by a grid
+    must be at the same absolute path everywhere.
+    """
+
+    name = "ray"
+
+    def __init__(
+        self,
+        address: str | None = None,
+        cpus_per_run: float = 1.0,
+        gpus_per_run: float = 0.0,
+        max_retries: int = 3,
+        *,
+        jobs: int | None = None,
+    ) -> None:
+        if cpus_per_run <= 0 or gpus_per_run < 0:
+            raise ExecutorError(
+                f"--cpus-per-run must be > 0 and --gpus-per-run >= 0, got {cpus_per_run} and "
+                f"{gpus_per_run}"
+            )
+        try:
+            import ray
+        except ImportError:
+            raise ExecutorError(
+                "--executor ray needs Ray, which is not installed here: pip install 'iamx[ray]' "
+                "(or use --executor local)"
+            ) from None
+        self._ray = ray
+        self.address = address
+        self.cpus_per_run = float(cpus_per_run)
+        self.gpus_per_run = float(gpus_per_run)
+        self.max_retries = max_retries
+        self.jobs = jobs
+        self._refs: dict[Any, str] = {}
+        self._capacity: tuple[float, int] | None = None  # (when measured, value)
+        if address is not None:
+            _check_reachable(address)
+        try:
+            if not ray.is_initialized():
+                kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": "warning"}
+                if address is None:
+                    kwargs["include_dashboard"] = False  # only for an instance we start
+                ray.init(address=address, **kwargs)
+        except Exception as e:  # ray raises ConnectionError, RuntimeError, ValueError...
+            where = f"the Ray cluster at {address}" if address else "a local Ray instance"
+            raise ExecutorError(
+                f"cannot connect to {where}: {type(e).__name__}: {e}. Is `ray start --head` "
+                "running there, and does RAY_AUTH_TOKEN match the cluster's token?"
+            ) from None
+        self._task = ray.remote(_ray_train_task).options(
+            num_cpus=self.cpus_per_run,
+            num_gpus=self.gpus_per_run,
+            max_retries=max_retries,
+            retry_exceptions=False,
+        )
+        if self.capacity() < 1:
+            total = ray.cluster_resources()
+            raise ExecutorError(
+                f"the Ray cluster cannot fit one run: it has {total.get('CPU', 0):g} CPUs and "
+                f"{total.get('GPU', 0):g} GPUs, a run asks for {self.cpus_per_run:g} CPUs and "
+                f"{self.gpus_per_run:g} GPUs (--cpus-per-run / --gpus-per-run)"
+            )
+
+    def capacity(self) -> int:
+        # Runs the cluster can hold at once, re-read every 10 s so nodes that join (autoscaling)
+        # are used. Submitting only that many keeps "running" in the manifest truthful: a task
+        # queued in Ray would otherwise show as running.
+        now = time.monotonic()
+        if self._capacity is None or now - self._capacity[0] > 10:
+            total = self._ray.cluster_resources()
+            fit = math.floor(total.get("CPU", 0) / self.cpus_per_run + 1e-9)
+            if self.gpus_per_run > 0:
+                fit = min(fit, math.floor(total.get("GPU", 0) / self.gpus_per_run + 1e-9))
+            if self.jobs is not None:
+                fit = min(fit, self.jobs)
+            self._capacity = (now, fit)
+        return self._capacity[1]
+
+    def threads_per_run(self) -> int:
+        return max(1, math.floor(self.cpus_per_run))
+
+    def describe(self) -> str:
+        nodes = sum(1 for n in self._ray.nodes() if n.get("Alive"))
+        return (
+            f"ray ({nodes} nodes, {self.capacity()} runs at once, {self.cpus_per_run:g} CPUs "
+            f"and {self.gpus_per_run:g} GPUs each)"
+        )
+
+    def submit(self, job: TrainJob) -> None:
+        self._refs[self._task.remote(job)] = job.run_id
+
+    def wait(self, timeout: float) -> list[JobOutcome]:
+        if not self._refs:
+            return []
+        ready, _ = self._ray.wait(list(self._refs), num_returns=1, timeout=timeout)
+        if ready:  # collect everything else that is ready too
+            ready, _ = self._ray.wait(list(self._refs), num_returns=len(self._refs), timeout=0)
+        out = []
+        for ref in ready:
+            run_id = self._refs.pop(ref)
+            try:
+                out.append(self._ray.get(ref))
+            except self._ray.exceptions.RayError as e:
+                first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+                out.append(
+                    JobOutcome(
+                        run_id,
+                        None,
+                        f"Ray task failed after {self.max_retries} retries: "
+                        f"{type(e).__name__}: {first}",
+                    )
+                )
+        return out
+
+    def in_flight(self) -> int:
+        return len(self._refs)
+
+    def shutdown(self) -> None:
+        # force=True kills the workers; their train processes die with them (PDEATHSIG).
+        for ref in self._refs:
+            try:
+                self._ray.cancel(ref, force=True)
+            except Exception:  # already finished, or the cluster is gone: nothing to stop
+                pass
+        self._refs.clear()
+        if self._ray.is_initialized():
+            self._ray.shutdown()

@@ -1,0 +1,579 @@
+"""``iamx sweep``: train every run of a grid file, resumably, locally or on a Ray cluster.
+
+A results directory (default ``results/<grid name>/``, relative to the current directory)::
+
+    RESULTS/
+      .lock            flock'ed by the sweep that runs this directory (see iamx.runner.lock)
+      grid.toml        copy of the grid file last run here
+      manifest.json    every run's state, attempts and last error (see iamx.runner.manifest)
+      <run id>/        one run: config.json, train.log, progress.json, run.mcap, checkpoints/
+
+Running the same command again is always safe and is how a sweep is resumed: done runs (final
+checkpoint present) are skipped, interrupted ones continue from their checkpoint (the train
+command resumes itself, truncating its log back to the checkpoint, so no metric is lost or
+duplicated), and failed ones are tried again, up to ``1 + retries`` attempts per sweep.
+
+Editing the grid file afterwards: adding algorithms, maps or seeds is allowed (the new runs are
+added). Changing anything that alters the config of a run that already exists here is refused,
+naming the differing settings, because that run's checkpoint and log belong to the old settings;
+``--force`` discards those runs' results and trains them again. Comments and formatting do not
+matter: the expanded run configs are compared, not the files.
+
+Thread counts: a run keeps the torch thread count it started with (it is written to its
+config.json), so a run resumed under another ``--jobs`` still reproduces an uninterrupted one
+bit for bit on CPU.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+from iamx.learn.config import TrainConfig
+from iamx.runner.executors import (
+    EXECUTORS,
+    Executor,
+    ExecutorError,
+    JobOutcome,
+    LocalExecutor,
+    RayExecutor,
+    TrainJob,
+    log_tail,
+)
+from iamx.runner.grid import Grid, GridError, RunSpec, load_grid
+from iamx.runner.lock import ResultsLock, ResultsLocked, is_locked
+from iamx.runner.manifest import (
+    MANIFEST,
+    Manifest,
+    ManifestError,
+    RunState,
+    now_iso,
+    write_bytes_atomic,
+    write_text_atomic,
+)
+from iamx.runner.progress import RunProgress, SweepDisplay, read_progress
+
+__all__ = [
+    "ConfigChanged",
+    "SweepError",
+    "SweepOptions",
+    "SweepResult",
+    "config_changes",
+    "run_sweep",
+    "sweep_main",
+]
+
+EXIT_OK, EXIT_FAILED, EXIT_REFUSED, EXIT_INTERRUPTED = 0, 1, 2, 130
+GRID_COPY = "grid.toml"
+CONFIG = "config.json"
+FINAL = Path("checkpoints") / "final.pt"
+_POLL_S = 0.5
+
+
+class SweepError(RuntimeError):
+    """A sweep that was refused before any run started; the message says why and what to do."""
+
+
+class ConfigChanged(SweepError):
+    """The grid now gives runs that already exist in the results directory another config."""
+
+
+class _Terminated(Exception):
+    """SIGTERM (a scheduler's preemption, `kill`): stop like Ctrl-C."""
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    """The ``iamx sweep`` flags, as plain data."""
+
+    results: Path | None = None
+    """Results directory; None: ``results/<grid name>`` under the current directory."""
+    jobs: int | None = None
+    """Runs at once (local: default the number of cores; ray: default what the cluster fits)."""
+    retries: int = 1
+    """Extra attempts per sweep for a run that fails."""
+    force: bool = False
+    """Discard and retrain existing runs whose config the grid file has changed."""
+    executor: str = "local"
+    """One of EXECUTORS."""
+    address: str | None = None
+    """Ray cluster address HOST:PORT (ray only; None: start or join a local instance)."""
+    cpus_per_run: float | None = None
+    """Ray CPUs per run (ray only; default 1); also its torch threads (rounded down)."""
+    gpus_per_run: float | None = None
+    """Ray GPUs per run (ray only; default 0)."""
+    dry_run: bool = False
+    """List the runs and their state; change nothing."""
+    ray_max_retries: int = 3
+    """Ray re-runs of a task whose worker died (not a flag: a sweep rarely needs another)."""
+    live: bool | None = None
+    """Progress bar and per-run lines; None: when stderr is a terminal."""
+
+    def validate(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise SweepError(
+                f"--executor must be one of {', '.join(EXECUTORS)}, got {self.executor!r}"
+            )
+        if self.jobs is not None and self.jobs < 1:
+            raise SweepError(f"--jobs must be >= 1, got {self.jobs}")
+        if self.retries < 0:
+            raise SweepError(f"--retries must be >= 0, got {self.retries}")
+        if self.executor != "ray":
+            given = [
+                flag
+                for flag, value in (
+                    ("--address", self.address),
+                    ("--cpus-per-run", self.cpus_per_run),
+                    ("--gpus-per-run", self.gpus_per_run),
+                )
+                if value is not None
+            ]
+            if given:
+                raise SweepError(
+                    f"{', '.join(given)} only apply to --executor ray (locally, --jobs sets how "
+                    "many runs share the cores)"
+                )
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """How a sweep ended."""
+
+    results: Path
+    total: int
+    done: tuple[str, ...]
+    failed: tuple[str, ...] = ()
+    interrupted: bool = False
+    wall_s: float = 0.0
+    errors: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        return EXIT_OK if len(self.done) == self.total else EXIT_FAILED
+
+
+# ---- configs on disk -------------------------------------------------------------------------
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError):
+        return {"<unreadable config.json>": True}
+    return data if isinstance(data, dict) else {"<not an object>": True}
+
+
+def config_changes(
+    old: dict[str, Any], new: TrainConfig, *, ignore_threads: bool
+) -> dict[str, tuple[Any, Any]]:
+    """Fields whose value differs between a run's saved config.json and the grid's config.
+
+    ``torch_threads`` is ignored unless the grid sets it: the sweep chooses it per machine, and a
+    run keeps the one it started with.
+    """
+    new_d = new.to_dict()
+    out = {}
+    for key in dict.fromkeys([*old, *new_d]):
+        if ignore_threads and key == "torch_threads":
+            continue
+        if old.get(key, "<absent>") != new_d.get(key, "<absent>"):
+            out[key] = (old.get(key, "<absent>"), new_d.get(key, "<absent>"))
+    return out
+
+
+def _changed_runs(
+    grid: Grid, runs: list[RunSpec], results: Path
+) -> dict[str, dict[str, tuple[Any, Any]]]:
+    """Runs that have results (a log or a checkpoint) made with another config than the
+    grid's, with their differing fields."""
+    ignore_threads = "torch_threads" not in grid.train
+    out = {}
+    for spec in runs:
+        run_dir = results / spec.run_id
+        if not (run_dir / "run.mcap").exists() and not (run_dir / "checkpoints").exists():
+            continue  # never started: nothing belongs to its old config; it is rewritten
+        old = _read_json(run_dir / CONFIG)
+        if old is not None:
+            diff = config_changes(old, spec.config, ignore_threads=ignore_threads)
+            if diff:
+                out[spec.run_id] = diff
+    return out
+
+
+def _describe_changes(changed: dict[str, dict[str, tuple[Any, Any]]]) -> str:
+    by_change: dict[tuple[str, str, str], list[str]] = {}
+    for rid, diff in changed.items():
+        for key, (old, new) in diff.items():
+            by_change.setdefault((key, repr(old), repr(new)), []).append(rid)
+    lines = []
+    for (key, old, new), rids in by_change.items():
+        shown = ", ".join(rids[:3]) + (f", … ({len(rids)} runs)" if len(rids) > 3 else "")
+        lines.append(f"  {key}: {old} -> {new}   [{shown}]")
+    return "\n".join(lines)
+
+
+def _config_with_threads(spec: RunSpec, grid: Grid, results: Path, threads: int) -> TrainConfig:
+    """The config a run trains with: the grid's, with the run's thread count (the one already
+    in its config.json if it has started before, else this executor's)."""
+    if "torch_threads" in grid.train:
+        return spec.config
+    old = _read_json(results / spec.run_id / CONFIG)
+    saved = old.get("torch_threads") if old else None
+    keep = saved if isinstance(saved, int) and saved > 0 else threads
+    return spec.config.replace(torch_threads=keep)
+
+
+# ---- the sweep -------------------------------------------------------------------------------
+
+
+def make_executor(options: SweepOptions) -> Executor:
+    """The executor the options name (connecting to Ray if asked)."""
+    if options.executor == "ray":
+        return RayExecutor(
+            address=options.address,
+            cpus_per_run=1.0 if options.cpus_per_run is None else options.cpus_per_run,
+            gpus_per_run=0.0 if options.gpus_per_run is None else options.gpus_per_run,
+            max_retries=options.ray_max_retries,
+            jobs=options.jobs,
+        )
+    return LocalExecutor(options.jobs)
+
+
+def results_dir(grid: Grid, options: SweepOptions) -> Path:
+    """Absolute results directory (absolute so that Ray workers, whose working directory is
+    not ours, write to the same place; not resolved, so a shared mount keeps its name)."""
+    return Path(os.path.abspath(options.results or Path("results") / grid.name))
+
+
+def run_sweep(
+    grid_path: str | os.PathLike[str],
+    options: SweepOptions = SweepOptions(),
+    *,
+    stream: TextIO | None = None,
+    out: TextIO | None = None,
+) -> SweepResult:
+    """Train every run of the grid file that is not done yet; see the module docstring.
+
+    `stream` gets progress and messages (default stderr), `out` the --dry-run listing (default
+    stdout).
+
+    Raises GridError (bad grid file: nothing is written), SweepError / ConfigChanged,
+    ResultsLocked (another sweep holds the directory), ExecutorError, ManifestError.
+    """
+    stream = stream if stream is not None else sys.stderr
+    options.validate()
+    grid = load_grid(grid_path)
+    runs = grid.runs()
+    results = results_dir(grid, options)
+    if options.dry_run:
+        _dry_run(grid, runs, results, options, out if out is not None else sys.stdout)
+        return SweepResult(results, len(runs), ())
+
+    with make_executor(options) as executor:
+        results.mkdir(parents=True, exist_ok=True)
+        with ResultsLock(results):
+            manifest = _prepare(grid, runs, results, options, executor, Path(grid_path), stream)
+            return _execute(grid, runs, results, options, executor, manifest, stream)
+
+
+def _prepare(
+    grid: Grid,
+    runs: list[RunSpec],
+    results: Path,
+    options: SweepOptions,
+    executor: Executor,
+    grid_path: Path,
+    stream: TextIO,
+) -> Manifest:
+    """Refuse changed configs (unless --force), then write grid.toml, config.json files and the
+    manifest, reconciled with what is on disk."""
+    changed = _changed_runs(grid, runs, results)
+    if changed and not options.force:
+        raise ConfigChanged(
+            f"{results} already holds {len(changed)} run(s) that the grid file now configures "
+            f"differently:\n{_describe_changes(changed)}\nAdding algorithms, maps or seeds is "
+            "fine, but an existing run's checkpoint and log belong to its old settings. Restore "
+            "them, use another --results directory, or pass --force to discard these runs' "
+            "results and train them again."
+        )
+    manifest = Manifest.load(results / MANIFEST, grid.name)
+    for rid in changed:  # --force: these start from scratch
+        shutil.rmtree(results / rid, ignore_errors=True)
+        manifest.set(rid, save=False, state=RunState.PENDING, attempts=0, error=None)
+        print(f"--force: discarded the results of {rid} (config changed)", file=stream)
+
+    write_bytes_atomic(results / GRID_COPY, grid_path.read_bytes())
+    threads = executor.threads_per_run()
+    for spec in runs:
+        run_dir = results / spec.run_id
+        run_dir.mkdir(exist_ok=True)
+        cfg = _config_with_threads(spec, grid, results, threads)
+        text = json.dumps(cfg.to_dict(), indent=2) + "\n"
+        if _read_json(run_dir / CONFIG) != cfg.to_dict():
+            write_text_atomic(run_dir / CONFIG, text)
+        record = manifest.get(spec.run_id)
+        if (run_dir / FINAL).exists():
+            if record.state != RunState.DONE:
+                manifest.set(spec.run_id, save=False, state=RunState.DONE, error=None)
+        elif record.state in (RunState.RUNNING, RunState.DONE) or spec.run_id not in manifest:
+            # RUNNING: its sweep died (we hold the lock now), so it was interrupted;
+            # DONE without final.pt: its files were removed. Either way: to (re)start.
+            manifest.set(spec.run_id, save=False, state=RunState.PENDING)
+    manifest.save()
+    return manifest
+
+
+def _execute(
+    grid: Grid,
+    runs: list[RunSpec],
+    results: Path,
+    options: SweepOptions,
+    executor: Executor,
+    manifest: Manifest,
+    stream: TextIO,
+) -> SweepResult:
+    t0 = time.monotonic()
+    by_id = {spec.run_id: spec for spec in runs}
+    totals = {s.run_id: s.config.num_updates * s.config.batch_size for s in runs}
+    steps: dict[str, int] = {}
+    for spec in runs:
+        p = read_progress(results / spec.run_id)
+        done = manifest.get(spec.run_id).state == RunState.DONE
+        steps[spec.run_id] = totals[spec.run_id] if done else (p.step if p else 0)
+    queue = deque(rid for rid in by_id if manifest.get(rid).state != RunState.DONE)
+    budget = dict.fromkeys(queue, 1 + options.retries)
+    counts = manifest.counts(by_id)
+    print(
+        f"sweep {grid.name}: {len(runs)} runs, {counts[RunState.DONE]} done, {len(queue)} to "
+        f"run -> {results}\n  executor: {executor.describe()}",
+        file=stream,
+        flush=True,
+    )
+    display = SweepDisplay(
+        grid.name,
+        len(runs),
+        sum(totals.values()),
+        max(1, min(executor.capacity(), len(queue))),
+        stream=stream,
+        live=options.live,
+    )
+    running: dict[str, float] = {}  # run id -> start time
+    interrupted = False
+    previous = _on_sigterm()
+    try:
+        while queue or executor.in_flight():
+            while queue and executor.in_flight() < executor.capacity():
+                rid = queue.popleft()
+                record = manifest.set(
+                    rid,
+                    state=RunState.RUNNING,
+                    attempts=manifest.get(rid).attempts + 1,
+                    started=now_iso(),
+                    finished=None,
+                    returncode=None,
+                    host=None,
+                    executor=executor.name,
+                )
+                budget[rid] -= 1
+                running[rid] = time.monotonic()
+                threads = _read_json(results / rid / CONFIG) or {}
+                executor.submit(
+                    TrainJob(
+                        rid, results / rid, int(threads.get("torch_threads") or 1), record.attempts
+                    )
+                )
+            for outcome in executor.wait(_POLL_S):
+                running.pop(outcome.run_id, None)
+                retry = _finish(outcome, results, manifest, budget, display, len(runs), by_id)
+                if retry:
+                    queue.append(outcome.run_id)
+                if manifest.get(outcome.run_id).state == RunState.DONE:
+                    steps[outcome.run_id] = totals[outcome.run_id]
+            progress: dict[str, RunProgress | None] = {}
+            for rid in running:
+                p = read_progress(results / rid)
+                progress[rid] = p
+                if p is not None:
+                    steps[rid] = p.step
+            display.refresh(manifest.counts(by_id)[RunState.DONE], sum(steps.values()), progress)
+    except (KeyboardInterrupt, _Terminated):
+        interrupted = True
+        executor.shutdown()
+        for rid in running:
+            manifest.set(rid, save=False, state=RunState.PENDING, finished=now_iso())
+        manifest.save()
+    finally:
+        _restore_sigterm(previous)
+        display.close()
+
+    counts_now = {rid: manifest.get(rid) for rid in by_id}
+    done = tuple(rid for rid, r in counts_now.items() if r.state == RunState.DONE)
+    failed = tuple(rid for rid, r in counts_now.items() if r.state == RunState.FAILED)
+    return SweepResult(
+        results,
+        len(runs),
+        done,
+        failed,
+        interrupted,
+        time.monotonic() - t0,
+        {rid: counts_now[rid].error or "" for rid in failed},
+    )
+
+
+def _finish(
+    outcome: JobOutcome,
+    results: Path,
+    manifest: Manifest,
+    budget: dict[str, int],
+    display: SweepDisplay,
+    total: int,
+    by_id: dict[str, RunSpec],
+) -> bool:
+    """Record an attempt's end; True if the run should be tried again in this sweep."""
+    rid = outcome.run_id
+    run_dir = results / rid
+    common = {"finished": now_iso(), "returncode": outcome.returncode, "host": outcome.host}
+    # Done means the final checkpoint exists (the same test a later sweep uses), whatever the
+    # exit status: a process killed after writing it has nothing left to do.
+    if (run_dir / FINAL).exists():
+        manifest.set(rid, state=RunState.DONE, error=None, **common)
+        n_done = manifest.counts(by_id)[RunState.DONE]
+        p = read_progress(run_dir)
+        ret = "" if p is None or p.recent_return is None else f", return {p.recent_return:.2f}"
+        display.event(f"[{n_done}/{total}] {rid} done in {_duration(outcome.wall_s)}{ret}")
+        return False
+    if outcome.returncode is None:
+        why = outcome.detail or "the executor lost it"
+    elif outcome.returncode < 0:
+        why = f"killed by {signal.Signals(-outcome.returncode).name}"
+    elif outcome.returncode == 0:
+        why = "exited 0 without writing checkpoints/final.pt"
+    else:
+        why = f"exit status {outcome.returncode}"
+    tail = log_tail(run_dir)
+    error = why + (f"; last lines of train.log:\n{tail}" if tail else "")
+    manifest.set(rid, state=RunState.FAILED, error=error, **common)
+    last = tail.splitlines()[-1] if tail else why
+    if budget.get(rid, 0) > 0:
+        display.event(f"{rid} failed ({why}: {last}); retrying ({budget[rid]} attempts left)")
+        return True
+    display.event(f"{rid} FAILED ({why}): {last}\n  see {run_dir / 'train.log'}")
+    return False
+
+
+def _duration(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s" if m else f"{s}s"
+
+
+def _on_sigterm() -> Any:
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise _Terminated()
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
+def _restore_sigterm(previous: Any) -> None:
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
+
+
+# ---- --dry-run -------------------------------------------------------------------------------
+
+
+def _dry_run(
+    grid: Grid, runs: list[RunSpec], results: Path, options: SweepOptions, out: TextIO
+) -> None:
+    """Print every run and its state; read only (takes no lock, writes nothing)."""
+    manifest = Manifest.load(results / MANIFEST, grid.name) if results.exists() else None
+    holder = is_locked(results) if results.exists() else None
+    where = str(results) if results.exists() else f"{results} (no results yet)"
+    print(f"grid {grid.name}: {len(runs)} runs -> {where}", file=out)
+    if grid.description:
+        print(f"  {grid.description}", file=out)
+    if holder:
+        print(f"  a sweep is running on it now ({holder})", file=out)
+    width = max(len(s.run_id) for s in runs)
+    print(f"{'run':<{width}}  {'state':<12} {'steps':>21}  attempts", file=out)
+    tally: dict[str, int] = {}
+    for spec in runs:
+        run_dir = results / spec.run_id
+        record = manifest.get(spec.run_id) if manifest else None
+        total = spec.config.num_updates * spec.config.batch_size
+        if (run_dir / FINAL).exists():
+            state, step = "done", total
+        else:
+            p = read_progress(run_dir)
+            step = p.step if p else 0
+            state = record.state.value if record else "pending"
+            if state == "running" and not holder:
+                state = "interrupted"
+        tally[state] = tally.get(state, 0) + 1
+        attempts = record.attempts if record else 0
+        print(
+            f"{spec.run_id:<{width}}  {state:<12} {f'{step:,}/{total:,}':>21}  {attempts}",
+            file=out,
+        )
+        if state == "failed" and record and record.error:
+            print(f"{'':<{width}}    {record.error.splitlines()[0]}", file=out)
+    print(", ".join(f"{n} {s}" for s, n in tally.items()), file=out)
+    changed = _changed_runs(grid, runs, results) if results.exists() else {}
+    if changed:
+        verb = "would discard and retrain" if options.force else "would refuse (without --force)"
+        print(f"config changed for {len(changed)} existing run(s); a sweep {verb}:", file=out)
+        print(_describe_changes(changed), file=out)
+
+
+# ---- the command -----------------------------------------------------------------------------
+
+
+def sweep_main(grid_path: str, options: SweepOptions, *, stream: TextIO | None = None) -> int:
+    """``iamx sweep``: run, print the outcome, return the exit status.
+
+    0: every run of the grid is done; 1: some failed (their last error is printed); 2: refused,
+    nothing ran (bad grid file, changed configs, directory locked, executor unavailable); 130:
+    interrupted (Ctrl-C or SIGTERM; run the same command to resume).
+    """
+    stream = stream if stream is not None else sys.stderr
+    try:
+        result = run_sweep(grid_path, options, stream=stream)
+    except (GridError, SweepError, ResultsLocked, ExecutorError, ManifestError) as e:
+        print(f"iamx sweep: {e}", file=stream)
+        return EXIT_REFUSED
+    if options.dry_run:
+        return EXIT_OK
+    took = _duration(result.wall_s)
+    if result.interrupted:
+        print(
+            f"interrupted after {took}: {len(result.done)}/{result.total} runs done; run the "
+            "same command again to resume",
+            file=stream,
+        )
+    elif result.failed:
+        print(
+            f"{len(result.done)}/{result.total} runs done, {len(result.failed)} failed "
+            f"({', '.join(result.failed)}), in {took}; details in {result.results / MANIFEST}. "
+            "Run the same command again to retry them.",
+            file=stream,
+        )
+    else:
+        print(f"{result.total}/{result.total} runs done in {took} -> {result.results}", file=stream)
+    return result.exit_code

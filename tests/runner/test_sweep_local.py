@@ -1,0 +1,320 @@
+"""Real local sweeps of tiny grids: results, manifest, logs, lock, config changes, failures."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from iamx.cli import main
+from iamx.learn.config import TrainConfig
+from iamx.runlog import read_run_log
+from iamx.runner import executors
+from iamx.runner.executors import LocalExecutor, TrainJob, child_env, log_tail, train_command
+from iamx.runner.lock import is_locked
+from iamx.runner.progress import RunProgress, SweepDisplay
+from iamx.runner.sweep import EXIT_INTERRUPTED, SweepOptions, run_sweep
+from tests.runner.conftest import (
+    ONE,
+    TINY,
+    assert_no_orphans,
+    manifest,
+    run_sweep_cli,
+    sweep_argv,
+    sweep_here,
+    sweep_metrics,
+    tiny_run_ids,
+    wait_for,
+    write_grid,
+)
+
+
+def test_local_sweep_hostile_results_path(tmp_path, capsys, tiny_reference):
+    """2 runs with --jobs 2 into a directory whose name needs quoting everywhere."""
+    grid = write_grid(tmp_path / "tiny.toml", TINY, header="# a comment")
+    results = tmp_path / "res 'q\" \n dir"
+    proc = run_sweep_cli(grid, results, "--jobs", "2")
+    assert proc.returncode == 0, proc.stderr
+    ids = tiny_run_ids()
+    # not a terminal: one line per finished run, and a summary
+    assert "[1/2]" in proc.stderr and "[2/2]" in proc.stderr
+    assert "2/2 runs done" in proc.stderr
+    m = manifest(results)
+    assert m["format"] == "iamx-manifest-v1" and m["grid"] == "tiny"
+    assert list(m["runs"]) == ids
+    for rid in ids:
+        rec = m["runs"][rid]
+        assert rec["state"] == "done" and rec["attempts"] == 1 and rec["error"] is None
+        assert rec["returncode"] == 0 and rec["executor"] == "local"
+        run_dir = results / rid
+        assert (run_dir / "checkpoints" / "final.pt").exists()
+        cfg = json.loads((run_dir / "config.json").read_text())
+        assert TrainConfig.from_dict(cfg).torch_threads == 1  # the grid pins it
+        log = read_run_log(run_dir / "run.mcap")
+        assert log.complete and log.config["config"] == cfg
+        assert "trained 2048 steps" in (run_dir / "train.log").read_text()
+        progress = json.loads((run_dir / "progress.json").read_text())
+        assert progress["step"] == progress["total_steps"] == 2048
+    assert (results / "grid.toml").read_text() == grid.read_text()
+    # same metrics as the reference sweep (same config, same thread count): deterministic
+    assert sweep_metrics(results, ids) == tiny_reference
+    assert not list(results.rglob("*.tmp"))  # atomic writes leave no temp files
+
+    # again: nothing to do
+    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "2")
+    assert rc == 0 and "2 done, 0 to run" in err
+    assert manifest(results)["runs"][ids[0]]["attempts"] == 1
+
+    # --dry-run lists them, changes nothing
+    before = (results / "manifest.json").read_bytes()
+    rc, out, _ = sweep_here(capsys, grid, results, "--dry-run")
+    assert rc == 0
+    for rid in ids:
+        assert any(line.startswith(rid) and " done " in line for line in out.splitlines())
+    assert "2 done" in out
+    assert (results / "manifest.json").read_bytes() == before
+
+
+def test_dry_run_of_a_new_grid_writes_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write_grid(tmp_path / "g.toml", {**TINY, "name": "g"})
+    assert main(["sweep", "g.toml", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "2 runs" in out and "no results yet" in out and "2 pending" in out
+    assert "0/2,048" in out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.toml"]
+
+
+def test_second_sweep_on_the_same_results_is_refused(tmp_path, capsys):
+    grid = write_grid(tmp_path / "one.toml", ONE)
+    results = tmp_path / "results"
+    first = subprocess.Popen(
+        sweep_argv(grid, results), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        lock = results / ".lock"
+        wait_for(lambda: lock.exists() and str(first.pid) in lock.read_text(), 30, "the lock")
+        rc, _, err = sweep_here(capsys, grid, results)
+        assert rc == 2
+        assert f"in use by another sweep (pid {first.pid} on host" in err
+        _, err = first.communicate(timeout=120)
+        assert first.returncode == 0, err
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert manifest(results)["runs"]["on-piam__4x4__s1"]["state"] == "done"
+    # the lock goes with its holder: now a sweep may take it
+    assert sweep_here(capsys, grid, results)[0] == 0
+
+
+def test_changed_config_refused_additions_allowed_force_retrains(tmp_path, capsys):
+    results = tmp_path / "results"
+    grid = write_grid(tmp_path / "one.toml", ONE)
+    assert sweep_here(capsys, grid, results, "--jobs", "2")[0] == 0
+    final = results / "on-piam__4x4__s1" / "checkpoints" / "final.pt"
+    stamp = final.stat().st_mtime_ns
+    threads = LocalExecutor(2).threads_per_run()  # ONE leaves torch_threads to the sweep
+    assert _threads(results / "on-piam__4x4__s1") == threads
+
+    # changed settings: refused, naming the setting, the values and the run; nothing changes
+    write_grid(grid, {**ONE, "total_steps": 1024})
+    before = {p: p.read_bytes() for p in results.rglob("*.json")}
+    rc, _, err = sweep_here(capsys, grid, results)
+    assert rc == 2
+    assert "total_steps: 512 -> 1024" in err and "on-piam__4x4__s1" in err and "--force" in err
+    assert {p: p.read_bytes() for p in results.rglob("*.json")} == before
+    rc, out, _ = sweep_here(capsys, grid, results, "--dry-run")
+    assert rc == 0 and "would refuse" in out
+
+    # harmless edits (comments, order, formatting) and a new seed: allowed, the old run kept
+    text = "# reformatted\n" + "\n".join(
+        [
+            'algorithms = [ "on-piam" ]',
+            "seeds = [1, 2]",
+            'maps = ["4x4"]',
+            'name = "one"',
+            "total_steps = 512",
+            "[train]",
+            "mr_num_envs = 1",
+            "mr_steps = 256",
+            "num_steps = 512",
+            "update_epochs = 1",
+        ]
+    )
+    grid.write_text(text + "\n")
+    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "1")  # another thread count
+    assert rc == 0, err
+    assert "1 done, 1 to run" in err
+    assert final.stat().st_mtime_ns == stamp
+    # a run keeps the thread count it started with; a new run gets this sweep's
+    assert _threads(results / "on-piam__4x4__s1") == threads
+    assert _threads(results / "on-piam__4x4__s2") == LocalExecutor(1).threads_per_run()
+    assert manifest(results)["runs"]["on-piam__4x4__s2"]["state"] == "done"
+
+    # --force: changed runs are discarded and trained again with the new settings
+    write_grid(grid, {**ONE, "seeds": [1, 2], "total_steps": 1024})
+    rc, _, err = sweep_here(capsys, grid, results, "--force")
+    assert rc == 0, err
+    assert err.count("--force: discarded") == 2
+    for seed in (1, 2):
+        run_dir = results / f"on-piam__4x4__s{seed}"
+        assert len(read_run_log(run_dir / "run.mcap").updates) == 2
+        assert manifest(results)["runs"][run_dir.name]["attempts"] == 1
+
+
+def _threads(run_dir):
+    return json.loads((run_dir / "config.json").read_text())["torch_threads"]
+
+
+def test_failed_run_is_retried_then_reported(tmp_path, capsys):
+    # A device that passes config validation but that the trainer cannot use: on a CPU
+    # machine it raises ValueError at start, on a GPU machine CUDA rejects the ordinal.
+    bad = {**ONE, "name": "bad", "train": {**ONE["train"], "device": "cuda:99"}}
+    grid = write_grid(tmp_path / "bad.toml", bad)
+    results = tmp_path / "results"
+    rc, _, err = sweep_here(capsys, grid, results, "--retries", "1")
+    assert rc == 1
+    assert "retrying (1 attempts left)" in err and "FAILED" in err
+    assert "0/1 runs done, 1 failed (on-piam__4x4__s1)" in err
+    rec = manifest(results)["runs"]["on-piam__4x4__s1"]
+    assert rec["state"] == "failed" and rec["attempts"] == 2 and rec["returncode"] != 0
+    assert "exit status" in rec["error"] and "train.log" in rec["error"]
+    assert "cuda" in rec["error"].lower()
+    log = (results / "on-piam__4x4__s1" / "train.log").read_text()
+    assert log.count("=== iamx sweep: attempt") == 2  # every attempt's output is kept
+
+    # a later sweep tries it again (once more with --retries 0); attempts keep counting
+    assert sweep_here(capsys, grid, results, "--retries", "0")[0] == 1
+    assert manifest(results)["runs"]["on-piam__4x4__s1"]["attempts"] == 3
+    rc, out, _ = sweep_here(capsys, grid, results, "--dry-run")
+    assert "failed" in out and "exit status" in out
+
+
+def test_ray_missing_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` raise ImportError
+    write_grid(tmp_path / "g.toml", {**ONE, "name": "g"})
+    assert main(["sweep", "g.toml", "--executor", "ray"]) == 2
+    err = capsys.readouterr().err
+    assert "--executor ray needs Ray" in err and "pip install 'iamx[ray]'" in err
+    assert not (tmp_path / "results").exists()
+
+
+def test_runner_imports_without_ray():
+    code = (
+        "import sys; sys.modules['ray'] = None\n"
+        "import iamx.runner.sweep, iamx.runner.executors, iamx.cli\n"
+        "iamx.cli.build_parser().parse_args(['sweep', 'x.toml', '--executor', 'ray'])\n"
+        "assert 'ray' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_interrupted_sweep_marks_running_runs_pending(tmp_path, monkeypatch):
+    """Ctrl-C (in-process): children stopped, their runs pending, the lock released."""
+    grid = write_grid(tmp_path / "tiny.toml", TINY)
+    results = tmp_path / "results"
+    real_wait = LocalExecutor.wait
+    calls = {"n": 0}
+
+    def wait_then_interrupt(self, timeout):
+        calls["n"] += 1
+        if calls["n"] == 4:  # ~1.5 s in: both runs started, none finished
+            raise KeyboardInterrupt
+        return real_wait(self, timeout)
+
+    monkeypatch.setattr(LocalExecutor, "wait", wait_then_interrupt)
+    opts = SweepOptions(results=results, jobs=2, live=False)
+    result = run_sweep(grid, opts, stream=io.StringIO())
+    assert result.interrupted and result.exit_code == EXIT_INTERRUPTED
+    assert_no_orphans(str(results))
+    runs = manifest(results)["runs"]
+    assert {r["state"] for r in runs.values()} == {"pending"}
+    assert all(r["attempts"] == 1 for r in runs.values())
+    assert is_locked(results) is None
+
+
+def test_live_display_shows_bar_and_run_lines():
+    out = io.StringIO()
+    display = SweepDisplay("g", total_runs=3, total_steps=3000, slots=2, stream=out, live=True)
+    display.refresh(1, 1500, {"a__4x4__s1": RunProgress(500, 1, 1000, 1.25, 812.0), "b": None})
+    display.event("[1/3] c done")
+    display.close()
+    text = out.getvalue()
+    assert "runs 1/3" in text and "1.50k/3.00k" in text
+    assert "a__4x4__s1" in text and "500/1,000 steps" in text and "812 sps" in text
+    assert "return 1.25" in text and "starting" in text and "[1/3] c done" in text
+
+
+def test_log_tail_reads_the_latest_attempt(tmp_path):
+    log = tmp_path / "train.log"
+    log.write_text(
+        "\n=== iamx sweep: attempt 1 of x\n=== ['cmd']\nold error\n"
+        "\n=== iamx sweep: attempt 2 of x\n=== ['cmd']\nline 1\nline 2\nnew error\n"
+    )
+    assert log_tail(tmp_path) == "line 1\nline 2\nnew error"
+    assert log_tail(tmp_path, lines=1) == "new error"
+    assert log_tail(tmp_path / "missing") == ""
+
+
+@pytest.mark.parametrize("jobs,cores,threads", [(1, 2, 2), (2, 2, 1), (3, 2, 1), (2, 16, 8)])
+def test_local_threads_per_run(jobs, cores, threads):
+    assert LocalExecutor(jobs, cores=cores).threads_per_run() == threads
+
+
+def test_child_processes_get_thread_limits(tmp_path):
+    env = child_env(3, {"PATH": "/bin"})
+    assert env["OMP_NUM_THREADS"] == env["MKL_NUM_THREADS"] == env["NUMBA_NUM_THREADS"] == "3"
+    assert env["OMP_WAIT_POLICY"] == "PASSIVE" and env["PATH"] == "/bin"
+    assert child_env(1, {"OMP_WAIT_POLICY": "ACTIVE"})["OMP_WAIT_POLICY"] == "ACTIVE"
+    cmd = train_command(TrainJob("r", tmp_path / "r dir", 3, 1), parent_pid=42)
+    tail = cmd[cmd.index("-m") :]
+    assert tail[:3] == ["-m", "iamx", "train"]
+    assert tail[tail.index("--out") + 1] == str(tmp_path / "r dir")
+    assert tail[-2:] == ["--threads", "3"] and "--quiet" in tail
+    if sys.platform.startswith("linux"):
+        assert "_die_with_parent.py" in cmd[3] and cmd[4] == "42"
+
+
+def test_die_with_parent_wrapper_refuses_when_parent_is_gone():
+    if not sys.platform.startswith("linux"):
+        pytest.skip("PR_SET_PDEATHSIG is Linux only")
+    wrapper = executors._WRAPPER
+    # pid 1 is not our parent: the wrapper must notice and not start the command
+    proc = subprocess.run(
+        [sys.executable, "-I", "-S", str(wrapper), "1", "/bin/echo", "started"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert proc.returncode != 0 and "started" not in proc.stdout
+    assert "died before its run started" in proc.stderr
+    ok = subprocess.run(
+        [sys.executable, "-I", "-S", str(wrapper), str(os.getpid()), "/bin/echo", "x"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert ok.returncode == 0 and ok.stdout == "x\n"
+
+
+def test_only_runs_with_results_count_as_changed(tmp_path):
+    """A run that never started has nothing tied to its old config.json: it is rewritten."""
+    from iamx.runner.grid import load_grid
+    from iamx.runner.sweep import _changed_runs
+
+    grid = load_grid(write_grid(tmp_path / "one.toml", ONE))
+    run_dir = tmp_path / "results" / "on-piam__4x4__s1"
+    run_dir.mkdir(parents=True)
+    old = {**grid.runs()[0].config.to_dict(), "total_steps": 99, "torch_threads": 7}
+    (run_dir / "config.json").write_text(json.dumps(old))
+    assert _changed_runs(grid, grid.runs(), tmp_path / "results") == {}
+    (run_dir / "run.mcap").write_bytes(b"")  # now it has (the start of) a log
+    changed = _changed_runs(grid, grid.runs(), tmp_path / "results")
+    # torch_threads is the sweep's choice, not the grid's: not a change
+    assert changed == {"on-piam__4x4__s1": {"total_steps": (99, 512)}}
