@@ -88,7 +88,8 @@ class TrainConfig:
     fresh reset. The study played its 2048 steps as one game (10 episodes and a 48-step tail);
     8 games of 256 steps are the same 2048 steps from the same policy, ~6x faster, giving 8
     episodes (and 8 dropped 56-step tails) per evaluation. `--set mr_num_envs=1` is the
-    study's literal schedule."""
+    study's literal schedule. Episodes last 200 steps, so mr_steps below 200 * mr_num_envs
+    completes no MR episode at all."""
 
     # -- bookkeeping -----------------------------------------------------------------------------
     checkpoint_interval: int = 10

@@ -175,7 +175,8 @@ def plot_panels(
         return None
     maps = sorted({r.map for r in runs}, key=map_sort_key)
     all_algos = [r.algo for r in runs]
-    fig = Figure(figsize=(4.6 * len(maps), 3.8), layout="constrained")
+    # at least 7 inches wide, so the title fits over a single panel
+    fig = Figure(figsize=(max(7.0, 4.6 * len(maps)), 3.8), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(maps), squeeze=False)[0]
     for ax, map_name in zip(axes, maps, strict=True):
@@ -212,14 +213,14 @@ def write_plots(runs: Sequence[RunCurves], plots_dir: str | os.PathLike[str]) ->
             "train",
             RETURNS_PNG,
             "episode return",
-            f"Training episode return ({smooth})",
+            f"Training episode return\n({smooth})",
             SMOOTH_EPISODES,
         ),
         (
             "mr",
             MR_RETURNS_PNG,
             "MR episode return",
-            f"Masking-removed evaluation return ({smooth})",
+            f"Masking-removed evaluation return\n({smooth})",
             SMOOTH_EPISODES,
         ),
         # approx KL is one value per update and the updates of all seeds share their steps, so
