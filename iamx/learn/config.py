@@ -210,8 +210,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "update_epochs": 4,
         "num_minibatches": 4,
         "arch": "shared",
-        "mr_num_envs": 16,
-        "mr_steps": 2048,
+        # MR evaluation as in paper (8 games x 256 steps): each game must reach 200 steps to
+        # finish an episode at all.
     },
 }
 
