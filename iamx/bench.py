@@ -100,13 +100,10 @@ def bench_train(
         torch_threads=threads,
     )
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
         trainer = Trainer(cfg, tmp)
         trainer.run()
-        wall = time.perf_counter() - start
         msgs = read_run_log(f"{tmp}/run.mcap").updates[1:]  # drop the warm-up update
         floor = compute_floor(trainer, repeats=1)
-    del wall
     mean = {k: sum(m[k] for m in msgs) / len(msgs) for k in ("rollout_s", "update_s", "mr_s")}
     total = sum(cfg.batch_size / m["sps"] for m in msgs) / len(msgs)
     other = total - sum(mean.values())
