@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from iamx.envs.random_play import MaskedRandomPolicy
 from iamx.envs.vector import MiningVecEnv
+
+if TYPE_CHECKING:  # the env benchmark must not import torch
+    from iamx.learn.ppo import Trainer
 
 
 @dataclass(frozen=True)
@@ -121,17 +125,16 @@ def bench_train(
     )
 
 
-def compute_floor(trainer: object, repeats: int = 1) -> float:
+def compute_floor(trainer: Trainer, repeats: int = 1) -> float:
     """Seconds for one update's bare passes: for each minibatch of each epoch, forward the
     networks on random observations of the minibatch's shape, backpropagate a trivial loss and
     step the optimisers (clip included). No distributions, no PPO loss, no indexing."""
     import torch
     from torch import nn
 
-    cfg, model = trainer.cfg, trainer.model  # type: ignore[attr-defined]
-    obs = torch.randn(cfg.minibatch_size, 27, *trainer.hw, device=trainer.device)  # type: ignore[attr-defined]
-    optimizers = trainer.optimizers  # type: ignore[attr-defined]
-    groups = trainer.param_groups  # type: ignore[attr-defined]
+    cfg, model = trainer.cfg, trainer.model
+    obs = torch.randn(cfg.minibatch_size, 27, *trainer.hw, device=trainer.device)
+    optimizers, groups = trainer.optimizers, trainer.param_groups
     best = float("inf")
     for _ in range(repeats):
         start = time.perf_counter()

@@ -1,0 +1,58 @@
+"""The command line's own behaviour: listings, benchmarks' output, exit codes on bad input."""
+
+from iamx import __version__
+from iamx.cli import main
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"iamx {__version__}"
+
+
+def test_maps_lists_study_maps_with_nvec(capsys):
+    assert main(["maps"]) == 0
+    out = capsys.readouterr().out
+    for name, total in (("4x4", 61), ("10x10", 229), ("16x16", 541), ("24x24", 1181)):
+        row = next(line for line in out.splitlines() if line.startswith(f"| {name} |"))
+        assert row.rstrip().endswith(f"| {total} |")
+
+
+def test_unknown_map_exits_2_with_a_suggestion(capsys):
+    assert main(["maps", "10x1"]) == 2
+    assert "did you mean '10x10'" in capsys.readouterr().err
+
+
+def test_bench_env_prints_one_row_per_batch_size(capsys):
+    assert main(["bench", "env", "--map", "4x4", "--num-envs", "1", "3", "--min-steps", "200"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 4x4")]
+    assert [row.split("|")[2].strip() for row in rows] == ["1", "3"]
+    assert all(float(row.split("|")[3].replace(",", "")) > 0 for row in rows)
+
+
+def test_bench_train_splits_phases_and_reports_the_floor(capsys):
+    assert main(["bench", "train", "--map", "4x4", "--updates", "1"]) == 0
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| 4x4"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[:3] == ["4x4", "paper", "1"]
+    rollout, mr, update, other, floor, ratio = (float(c) for c in cells[4:])
+    assert rollout > 0 and mr > 0 and update > 0 and floor > 0
+    assert abs(ratio - update / floor) < 0.01 + 0.01 * ratio
+
+
+def test_train_rejects_an_unknown_key(tmp_path, capsys):
+    code = main(
+        [
+            "train",
+            "--algo",
+            "on-piam",
+            "--map",
+            "4x4",
+            "--set",
+            "gama=0.9",
+            "--out",
+            str(tmp_path / "r"),
+        ]
+    )
+    assert code == 2
+    assert "unknown key 'gama' (did you mean 'gamma'?)" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
