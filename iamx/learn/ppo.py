@@ -253,12 +253,14 @@ class Trainer:
         penalty = variant.penalty
         for t in range(T):
             x = self._net_input(self.next_obs)
-            masks = torch.as_tensor(self.env.action_masks(), device=self.device)
+            masks = (
+                torch.as_tensor(self.env.action_masks(), device=self.device)
+                if variant.uses_mask
+                else None
+            )  # penalty/none never look at a mask
             with torch.no_grad():
                 logits, value = self.model(x)
-            sample = sample_actions(
-                variant, logits, self.nvec, masks if variant.uses_mask else None, form=cfg.mask_form
-            )
+            sample = sample_actions(variant, logits, self.nvec, masks, form=cfg.mask_form)
             empty_rows += int(sample.empty_rows.any(dim=0).sum())
             obs, reward, done, info = self._step_env(self.env, sample.actions)
             self.global_step += N
