@@ -40,6 +40,7 @@ from iamx.runlog import Channel, RunLogWriter
 
 RUN_LOG = "run.mcap"
 CHECKPOINTS = "checkpoints"
+DONE = "done.json"  # written last: the run is finished
 
 
 @dataclass
@@ -197,12 +198,13 @@ class Trainer:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         log_config = {"config": cfg.to_dict(), **self.metadata}
         resumed_from = None
-        if (ckpt_dir / FINAL).exists():
-            state = load_checkpoint(ckpt_dir / FINAL)
+        if (self.out_dir / DONE).exists():
+            # A finished run: `done.json` travels with the log in git, where checkpoints do not.
+            done = json.loads((self.out_dir / DONE).read_text())
             return {
                 "status": "already done",
-                "global_step": int(state["global_step"]),
-                "updates": int(state["update"]),
+                "global_step": int(done["global_step"]),
+                "updates": int(done["updates"]),
             }
         if (ckpt_dir / LATEST).exists():
             self.load_state(load_checkpoint(ckpt_dir / LATEST))
@@ -219,6 +221,9 @@ class Trainer:
                 if done or self.update % cfg.checkpoint_interval == 0:
                     save_checkpoint(ckpt_dir / LATEST, self.state_dict())
             save_checkpoint(ckpt_dir / FINAL, self.state_dict())
+        tmp = self.out_dir / (DONE + ".tmp")
+        tmp.write_text(json.dumps({"global_step": self.global_step, "updates": self.update}))
+        os.replace(tmp, self.out_dir / DONE)
         return {
             "status": "done",
             "global_step": self.global_step,

@@ -77,6 +77,13 @@ EXIT_OK, EXIT_FAILED, EXIT_REFUSED, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRID_COPY = "grid.toml"
 CONFIG = "config.json"
 FINAL = Path("checkpoints") / "final.pt"
+DONE_MARKER = "done.json"  # written by the trainer last; committed with the log, unlike checkpoints
+
+
+def _finished(run_dir: Path) -> bool:
+    return (run_dir / FINAL).exists() or (run_dir / DONE_MARKER).exists()
+
+
 _POLL_S = 0.5
 
 
@@ -326,7 +333,7 @@ def _prepare(
         if _read_json(run_dir / CONFIG) != cfg.to_dict():
             write_text_atomic(run_dir / CONFIG, text)
         record = manifest.get(spec.run_id)
-        if (run_dir / FINAL).exists():
+        if _finished(run_dir):
             if record.state != RunState.DONE:
                 manifest.set(spec.run_id, save=False, state=RunState.DONE, error=None)
         elif record.state in (RunState.RUNNING, RunState.DONE) or spec.run_id not in manifest:
@@ -449,7 +456,7 @@ def _finish(
     common = {"finished": now_iso(), "returncode": outcome.returncode, "host": outcome.host}
     # Done means the final checkpoint exists (the same test a later sweep uses), whatever the
     # exit status: a process killed after writing it has nothing left to do.
-    if (run_dir / FINAL).exists():
+    if _finished(run_dir):
         manifest.set(rid, state=RunState.DONE, error=None, **common)
         n_done = manifest.counts(by_id)[RunState.DONE]
         p = read_progress(run_dir)
@@ -518,7 +525,7 @@ def _dry_run(
         run_dir = results / spec.run_id
         record = manifest.get(spec.run_id) if manifest else None
         total = spec.config.num_updates * spec.config.batch_size
-        if (run_dir / FINAL).exists():
+        if _finished(run_dir):
             state, step = "done", total
         else:
             p = read_progress(run_dir)

@@ -180,3 +180,15 @@ def test_sigkill_then_resume_continues_without_gap_or_duplicate(tmp_path, kill_a
         assert messages(out, topic) == messages(tmp_path / "whole", topic), topic
     resumes = messages(out, "/run/resume")
     assert len(resumes) == 1 and resumes[0]["step"] % 256 == 0
+
+
+def test_finished_run_without_checkpoints_is_not_retrained(tmp_path):
+    # A fresh clone has a finished run's log and done.json, but no checkpoints (not in git).
+    import shutil
+
+    Trainer(tiny(), tmp_path).run()
+    before = (tmp_path / "run.mcap").read_bytes()
+    shutil.rmtree(tmp_path / "checkpoints")
+    result = Trainer(tiny(), tmp_path).run()
+    assert result["status"] == "already done" and result["global_step"] == 128
+    assert (tmp_path / "run.mcap").read_bytes() == before
