@@ -107,6 +107,7 @@ def test_checkpoint_is_data_only(tmp_path):
 def test_resume_refuses_a_checkpoint_of_another_config(tmp_path):
     Trainer(tiny(total_steps=256, checkpoint_interval=1), tmp_path).run()
     (tmp_path / "checkpoints" / "final.pt").unlink()
+    (tmp_path / "done.json").unlink()  # as if killed before the end
     with pytest.raises(ValueError, match="another config; differing fields"):
         Trainer(tiny(total_steps=256, gamma=0.9), tmp_path).run()
 
