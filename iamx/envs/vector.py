@@ -31,6 +31,7 @@ from iamx.envs.maps import GameMap, load_map
 from iamx.envs.render import render_frame
 
 NUM_PLANES = 27
+_NO_UNIT_MASKS = np.zeros((1, 1, 1), bool)  # fill_masks only writes it in full mode
 
 
 class MaskMode(StrEnum):
@@ -233,41 +234,15 @@ class MiningVecEnv(VectorEnv):
         A game whose source component is all zeros (every own unit visibly busy) keeps its
         all-zero row: `empty_source_mask(masks)` says which; the learner decides what to do.
         """
-        out = np.empty((self.num_envs, int(self.nvec.sum())), bool)
-        self._unit_masks = self._unit_masks_buffer()
-        E.fill_masks(
-            self._units,
-            self._games,
-            self._cells,
-            self._terrain,
-            _MASK_CODES[self.mask_mode],
-            self.height,
-            self.width,
-            out,
-            self._unit_masks,
-        )
-        return out
+        unit = self._unit_masks_buffer() if self.mask_mode == MaskMode.FULL else _NO_UNIT_MASKS
+        return self._fill_masks(_MASK_CODES[self.mask_mode], unit)
 
     def unit_action_masks(self) -> np.ndarray:
         """Per-source-cell legal parameters (N, H*W, 29 + H*W) bool, in the later Gym-μRTS
         layout [6 types | 4 move | 4 harvest | 4 return | 4 produce dir | 7 produce type | H*W
         attack]; rows are zero for cells without an idle own unit. Independent of mask_mode."""
-        out = np.empty((self.num_envs, int(self.nvec.sum())), bool)
-        unit = np.zeros(
-            (self.num_envs, self.height * self.width, E.UNIT_MASK_WIDTH + self.height * self.width),
-            bool,
-        )
-        E.fill_masks(
-            self._units,
-            self._games,
-            self._cells,
-            self._terrain,
-            E.MASK_FULL,
-            self.height,
-            self.width,
-            out,
-            unit,
-        )
+        unit = self._unit_masks_buffer()
+        self._fill_masks(E.MASK_FULL, unit)
         return unit
 
     def raw_observation(self) -> np.ndarray:
@@ -327,10 +302,24 @@ class MiningVecEnv(VectorEnv):
 
     # ---- internals ----------------------------------------------------------------------------
     def _unit_masks_buffer(self) -> np.ndarray:
-        if self.mask_mode == MaskMode.FULL:
-            hw = self.height * self.width
-            return np.zeros((self.num_envs, hw, E.UNIT_MASK_WIDTH + hw), bool)
-        return np.zeros((1, 1, 1), bool)  # unused outside full mode
+        hw = self.height * self.width
+        return np.zeros((self.num_envs, hw, E.UNIT_MASK_WIDTH + hw), bool)
+
+    def _fill_masks(self, mode: int, unit: np.ndarray) -> np.ndarray:
+        """Flat masks (N, sum(nvec)); in full mode also each source cell's row of `unit`."""
+        out = np.empty((self.num_envs, int(self.nvec.sum())), bool)
+        E.fill_masks(
+            self._units,
+            self._games,
+            self._cells,
+            self._terrain,
+            mode,
+            self.height,
+            self.width,
+            out,
+            unit,
+        )
+        return out
 
     def _reset_games(self, mask: np.ndarray) -> None:
         for e in np.flatnonzero(mask):
