@@ -47,6 +47,7 @@ from iamx.learn.distributions import (
 from iamx.learn.networks import ActorCritic, Arch, make_networks
 from iamx.learn.padded import (
     PaddedLayout,
+    grouped_layouts,
     gumbel_sample,
     padded_entropy,
     padded_log_probs,
@@ -407,6 +408,16 @@ def _layout(nvec: Sequence[int] | np.ndarray, device: torch.device) -> PaddedLay
     return _LAYOUTS.get(key) or _LAYOUTS.setdefault(key, PaddedLayout(key[0], device))
 
 
+_GROUPS: dict[tuple[tuple[int, ...], str], tuple[list[PaddedLayout], Tensor]] = {}
+
+
+def _groups(
+    nvec: Sequence[int] | np.ndarray, device: torch.device
+) -> tuple[list[PaddedLayout], Tensor]:
+    key = (tuple(int(n) for n in nvec), str(device))
+    return _GROUPS.get(key) or _GROUPS.setdefault(key, grouped_layouts(key[0], device))
+
+
 def _policy_terms_padded(
     variant: Variant,
     logits: Tensor,
@@ -417,28 +428,36 @@ def _policy_terms_padded(
     form: MaskForm | str,
     ratio_mode: RatioMode | str,
 ) -> PolicyTerms:
-    """`policy_terms` through the padded layout: the same values (tested against the reference
-    path) with a handful of torch calls per minibatch instead of ~60."""
-    layout = _layout(nvec, logits.device)
-    batch = logits.shape[0]
-    if tuple(old_logprob.shape) != (len(layout.nvec), batch):
+    """`policy_terms` through padded layouts, one per group of similar-sized components: the
+    same values (tested against the reference path) with a few torch calls per group and
+    little padding, instead of ~60 calls per minibatch."""
+    layouts, order = _groups(nvec, logits.device)
+    batch, num_k = logits.shape[0], len(order)
+    if tuple(old_logprob.shape) != (num_k, batch):
         raise ValueError(
-            f"expected stored log-probs per component (K, B) = {(len(layout.nvec), batch)}, "
+            f"expected stored log-probs per component (K, B) = {(num_k, batch)}, "
             f"actual {tuple(old_logprob.shape)}"
         )
-    log_p: dict[PolicyKind, Tensor] = {}
-    masks = {PolicyKind.UNMASKED: None, PolicyKind.MASKED: None}
-    empty = torch.zeros(len(layout.nvec), batch, dtype=torch.bool, device=logits.device)
     if variant.uses_mask:
         if mask is None:
             raise MaskError(f"expected masks for variant {variant.name!r}, actual None")
-        masks[PolicyKind.MASKED] = mask = torch.as_tensor(mask, device=logits.device)
-        log_p[PolicyKind.MASKED], empty = padded_log_probs(layout, logits, mask, form)
-    for kind in (variant.ratio_numerator, variant.entropy):
-        if kind not in log_p:
-            log_p[kind] = padded_log_probs(layout, logits, None, form)[0]
-    new_logprob = take(log_p[variant.ratio_numerator], actions)
-    entropy = padded_entropy(layout, log_p[variant.entropy], masks[variant.entropy], form)
+        # 0/1 floats once per minibatch: every group's masking is then plain arithmetic
+        mask = torch.as_tensor(mask, device=logits.device).to(logits.dtype)
+    parts: list[tuple[Tensor, Tensor, Tensor]] = []
+    for layout in layouts:
+        log_p: dict[PolicyKind, Tensor] = {}
+        masks = {PolicyKind.UNMASKED: None, PolicyKind.MASKED: None}
+        empty = torch.zeros(len(layout.nvec), batch, dtype=torch.bool, device=logits.device)
+        if variant.uses_mask:
+            masks[PolicyKind.MASKED] = mask
+            log_p[PolicyKind.MASKED], empty = padded_log_probs(layout, logits, mask, form)
+        for kind in (variant.ratio_numerator, variant.entropy):
+            if kind not in log_p:
+                log_p[kind] = padded_log_probs(layout, logits, None, form)[0]
+        new_lp = take(log_p[variant.ratio_numerator], actions[:, layout.components])
+        ent = padded_entropy(layout, log_p[variant.entropy], masks[variant.entropy], form)
+        parts.append((new_lp, ent, empty))
+    new_logprob, entropy, empty = (torch.cat(p)[order] for p in zip(*parts, strict=True))
     if RatioMode(ratio_mode) is RatioMode.JOINT:
         logratio = new_logprob.sum(dim=0) - old_logprob.sum(dim=0)
         entropy = entropy.sum(dim=0)

@@ -98,11 +98,14 @@ class Grid:
     """The grid file this was read from (None for a grid built in code)."""
 
     def runs(self) -> list[RunSpec]:
-        """Every run, algorithms outermost, then maps, then seeds (the order runs start in)."""
+        """Every run, seeds outermost, then maps, then algorithms (the order runs start in).
+
+        Seed-major, so a sweep stopped part-way has whole seeds of every cell: its report
+        compares every variant on n seeds rather than one variant on all of them."""
         out = []
-        for algo in self.algorithms:
+        for seed in self.seeds:
             for map_name in self.maps:
-                for seed in self.seeds:
+                for algo in self.algorithms:
                     rid = run_id(algo, map_name, seed)
                     overrides: dict[str, Any] = {"algo": algo, "map": map_name, "seed": seed}
                     if self.total_steps is not None:

@@ -33,7 +33,7 @@ def test_log_probs_equal_the_reference(form, masked):
         n = NVEC[k]
         valid = torch.isfinite(ref_k) & (ref_k > -1e30)
         torch.testing.assert_close(log_p[:, k, :n][valid], ref_k[valid], rtol=1e-5, atol=1e-5)
-        assert torch.isinf(log_p[:, k, n:]).all(), "padding must never be sampled"
+        assert (log_p[:, k, n:].exp() == 0).all(), "padding must never be sampled"
     np.testing.assert_array_equal(empty.numpy(), ref.empty_rows.numpy())
 
 

@@ -156,21 +156,22 @@ def test_expansion_ids_order_and_configs():
         }
     )
     runs = grid.runs()
+    # Seed-major, in the grid file's seed order: a part-done sweep has whole seeds.
     assert [r.run_id for r in runs] == [
         "on-piam__4x4__s3",
-        "on-piam__4x4__s1",
-        "on-piam__10x10__s3",
-        "on-piam__10x10__s1",
         "penalty-0.01__4x4__s3",  # the canonical variant name
-        "penalty-0.01__4x4__s1",
+        "on-piam__10x10__s3",
         "penalty-0.01__10x10__s3",
+        "on-piam__4x4__s1",
+        "penalty-0.01__4x4__s1",
+        "on-piam__10x10__s1",
         "penalty-0.01__10x10__s1",
     ]
     first = runs[0].config
     assert first == preset_config(
         "paper", algo="on-piam", map="4x4", seed=3, total_steps=4096, num_steps=512, mr_interval=2
     )
-    assert runs[4].config.algo == "penalty-0.01"
+    assert runs[1].config.algo == "penalty-0.01"
     assert all(r.config.preset == "paper" for r in runs)
 
 
