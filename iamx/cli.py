@@ -155,6 +155,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     options = SweepOptions(
         results=Path(args.results) if args.results else None,
         jobs=args.jobs,
+        threads=args.threads,
         retries=args.retries,
         force=args.force,
         executor=args.executor,
@@ -278,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("grid", help="grid file (TOML), e.g. experiments/paper.toml")
     p.add_argument("--results", help="results directory (default: results/<grid name>)")
     p.add_argument("--jobs", type=int, help="runs at once (default: cores; ray: what fits)")
+    p.add_argument(
+        "--threads", type=int, help="torch threads per new run (local; default: cores // jobs)"
+    )
     p.add_argument(
         "--retries", type=int, default=1, help="extra attempts for a failed run (default 1)"
     )

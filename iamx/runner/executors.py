@@ -214,22 +214,28 @@ class Executor(ABC):
 
 
 class LocalExecutor(Executor):
-    """Up to `jobs` train processes at once on this machine, each with cores // jobs threads."""
+    """Up to `jobs` train processes at once on this machine, each with `threads` torch threads
+    (default cores // jobs)."""
 
     name = "local"
 
-    def __init__(self, jobs: int | None = None, *, cores: int | None = None) -> None:
+    def __init__(
+        self, jobs: int | None = None, *, cores: int | None = None, threads: int | None = None
+    ) -> None:
         self.cores = cores or available_cores()
         self.jobs = jobs or self.cores
         if self.jobs < 1:
             raise ExecutorError(f"--jobs must be >= 1, got {self.jobs}")
+        if threads is not None and threads < 1:
+            raise ExecutorError(f"--threads must be >= 1, got {threads}")
+        self.threads = threads
         self._procs: dict[str, tuple[subprocess.Popen[bytes], float]] = {}
 
     def capacity(self) -> int:
         return self.jobs
 
     def threads_per_run(self) -> int:
-        return max(1, self.cores // self.jobs)
+        return self.threads or max(1, self.cores // self.jobs)
 
     def describe(self) -> str:
         return f"local, {self.jobs} at once, {_plural(self.threads_per_run(), 'thread')} each"

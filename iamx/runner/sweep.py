@@ -107,6 +107,9 @@ class SweepOptions:
     """Results directory; None: ``results/<grid name>`` under the current directory."""
     jobs: int | None = None
     """Runs at once (local: default the number of cores; ray: default what the cluster fits)."""
+    threads: int | None = None
+    """torch threads per run (local only; default cores // jobs). New runs only: a run that
+    has started keeps the count in its config.json, since results depend on it."""
     retries: int = 1
     """Extra attempts per sweep for a run that fails."""
     force: bool = False
@@ -135,6 +138,10 @@ class SweepOptions:
             raise SweepError(f"--jobs must be >= 1, got {self.jobs}")
         if self.retries < 0:
             raise SweepError(f"--retries must be >= 0, got {self.retries}")
+        if self.threads is not None and self.threads < 1:
+            raise SweepError(f"--threads must be >= 1, got {self.threads}")
+        if self.threads is not None and self.executor == "ray":
+            raise SweepError("--threads only applies to --executor local (ray: --cpus-per-run)")
         if self.executor != "ray":
             given = [
                 flag
@@ -257,7 +264,7 @@ def make_executor(options: SweepOptions) -> Executor:
             max_retries=options.ray_max_retries,
             jobs=options.jobs,
         )
-    return LocalExecutor(options.jobs)
+    return LocalExecutor(options.jobs, threads=options.threads)
 
 
 def results_dir(grid: Grid, options: SweepOptions) -> Path:

@@ -17,7 +17,7 @@ from iamx.runner import executors
 from iamx.runner.executors import LocalExecutor, TrainJob, child_env, log_tail, train_command
 from iamx.runner.lock import is_locked
 from iamx.runner.progress import RunProgress, SweepDisplay
-from iamx.runner.sweep import EXIT_INTERRUPTED, SweepOptions, run_sweep
+from iamx.runner.sweep import EXIT_INTERRUPTED, SweepError, SweepOptions, run_sweep
 from tests.runner.conftest import (
     ONE,
     TINY,
@@ -265,6 +265,15 @@ def test_log_tail_reads_the_latest_attempt(tmp_path):
 @pytest.mark.parametrize("jobs,cores,threads", [(1, 2, 2), (2, 2, 1), (3, 2, 1), (2, 16, 8)])
 def test_local_threads_per_run(jobs, cores, threads):
     assert LocalExecutor(jobs, cores=cores).threads_per_run() == threads
+
+
+def test_threads_flag_overrides_the_default_and_is_checked():
+    assert LocalExecutor(1, cores=2, threads=1).threads_per_run() == 1
+    assert LocalExecutor(2, cores=2, threads=3).threads_per_run() == 3
+    with pytest.raises(SweepError, match="--threads must be >= 1"):
+        SweepOptions(threads=0).validate()
+    with pytest.raises(SweepError, match="--cpus-per-run"):
+        SweepOptions(threads=1, executor="ray").validate()
 
 
 def test_child_processes_get_thread_limits(tmp_path):
