@@ -201,14 +201,17 @@ def _check_type(where: str, key: str, value: Any, annotation: str) -> None:
 PRESETS: dict[str, dict[str, Any]] = {
     # SPEC C, exactly: these are the dataclass defaults.
     "paper": {},
-    # Many games per rollout and fewer, larger minibatches; documented in the README and
-    # benchmarks/. Not the study's protocol: results are compared with paper's, never mixed.
+    # Not the study's protocol: results are compared with paper's (results/fast-*), never mixed.
+    # The same 2048-step batch from 16 games, and one trunk for policy and value doing 4 epochs
+    # instead of two networks doing 10: ~1/5 of paper's update. Minibatches stay at 256, since
+    # the number of optimiser steps is what learning needs: with 4 minibatches of 512,
+    # off-piam on 4x4 was still at a return of 3.6 after 150k steps (paper: 40).
     "fast": {
         "num_envs": 16,
         "num_steps": 128,
         "reset_each_rollout": False,
         "update_epochs": 4,
-        "num_minibatches": 4,
+        "num_minibatches": 8,
         "arch": "shared",
         # MR evaluation as in paper (8 games x 256 steps): each game must reach 200 steps to
         # finish an episode at all.

@@ -70,15 +70,21 @@ class ObsNormalizer:
         batch_count = batch.shape[0]
         if batch_count == 0:
             return
-        batch_mean = batch.mean(axis=0)
-        batch_var = batch.var(axis=0)
-        delta = batch_mean - self.mean
         total = self.count + batch_count
-        m2 = (
-            self.var * self.count
-            + batch_var * batch_count
-            + np.square(delta) * self.count * batch_count / total
-        )
+        if batch_count == 1:
+            # The study's single game, every step: a batch of one has mean x and variance 0
+            # exactly, so skipping the reductions (half the cost) gives the same bits.
+            delta = batch[0] - self.mean
+            m2 = self.var * self.count + np.square(delta) * self.count * batch_count / total
+        else:
+            batch_mean = batch.mean(axis=0)
+            batch_var = batch.var(axis=0)
+            delta = batch_mean - self.mean
+            m2 = (
+                self.var * self.count
+                + batch_var * batch_count
+                + np.square(delta) * self.count * batch_count / total
+            )
         self.mean = self.mean + delta * batch_count / total
         self.var = m2 / total
         self.count = total

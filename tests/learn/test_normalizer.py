@@ -91,3 +91,21 @@ def test_shape_mismatches_are_rejected():
     other = ObsNormalizer((10, 10, 27))
     with pytest.raises(ValueError, match="another map"):
         other.load_state_dict(norm.state_dict())
+
+
+def test_one_observation_update_is_bit_identical_to_the_pooled_formula():
+    """The batch-of-one shortcut (mean x, variance 0) must give exactly the general formula's
+    bits, or a resumed or reproduced study run would drift."""
+    x = data(50, seed=3)
+    norm = ObsNormalizer(SHAPE)
+    mean, var, count = np.zeros(SHAPE), np.ones(SHAPE), 1e-4
+    for obs in x:
+        norm.update(obs)
+        batch = obs[None]
+        delta = batch.mean(axis=0) - mean
+        total = count + 1
+        m2 = var * count + batch.var(axis=0) * 1 + np.square(delta) * count * 1 / total
+        mean, var, count = mean + delta * 1 / total, m2 / total, total
+    np.testing.assert_array_equal(norm.mean, mean)
+    np.testing.assert_array_equal(norm.var, var)
+    assert norm.count == count
