@@ -38,6 +38,9 @@ from iamx.learn.padded import PaddedLayout, gumbel_sample, padded_log_probs
 from iamx.learn.variants import Variant, get_variant, networks_for, policy_terms, sample_actions
 from iamx.runlog import Channel, RunLogWriter
 
+#: Forward passes on fewer samples than this run single-threaded (see `Trainer._use_threads`).
+SMALL_BATCH = 32
+
 RUN_LOG = "run.mcap"
 CHECKPOINTS = "checkpoints"
 DONE = "done.json"  # written last: the run is finished
@@ -237,6 +240,7 @@ class Trainer:
         t_start = time.perf_counter()
 
         # ---- rollout ------------------------------------------------------------------------
+        self._use_threads(N)
         if cfg.reset_each_rollout or self.next_obs is None:
             # The study resets at every rollout: the previous rollout's unfinished tail is not
             # an episode and is dropped from the logs.
@@ -298,6 +302,7 @@ class Trainer:
 
         # ---- PPO update -----------------------------------------------------------------------
         t_update = time.perf_counter()
+        self._use_threads(cfg.minibatch_size)
         self.update += 1
         # lr = lr0 * max(0, 1 - t/T), t = steps so far including this rollout: the last update
         # overshoots T and runs at lr 0 (the study's schedule).
@@ -314,6 +319,7 @@ class Trainer:
         mr_s = 0.0
         if self.mr_enabled and self.update % cfg.mr_interval == 0:
             t_mr = time.perf_counter()
+            self._use_threads(self.mr_env.num_envs)
             for ep in self.evaluate(self.mr_env, cfg.mr_steps, mask_removed=True):
                 log.write(
                     Channel.MR_EPISODE, {"step": self.global_step, "update": self.update, **ep}
@@ -342,6 +348,13 @@ class Trainer:
             self.progress(
                 self.global_step, cfg.num_updates * cfg.batch_size, recent, N * T / total_s
             )
+
+    def _use_threads(self, batch: int) -> None:
+        """torch threads for a phase whose forward passes see `batch` samples: one below
+        SMALL_BATCH, where a second thread costs more in synchronisation than it saves
+        (10x10, paper, 2 threads: rollout 1.95 s with both, 1.56 s with one), else all."""
+        if self.cfg.torch_threads > 1:
+            torch.set_num_threads(1 if batch < SMALL_BATCH else self.cfg.torch_threads)
 
     def _write_progress(self, recent: float | None, sps: float) -> None:
         """`progress.json` beside the log, replaced atomically after each update, so a sweep
