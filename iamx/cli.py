@@ -216,6 +216,27 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from iamx.report.build import load_runs
+    from iamx.report.compare import compare_markdown
+    from iamx.report.files import write_text_atomic
+    from iamx.report.metrics import ReportError
+
+    if len(args.results_dirs) < 2:
+        raise ReportError("compare needs at least two results folders")
+    groups = []
+    for folder in args.results_dirs:
+        loaded = load_runs(folder, paper_compat=args.paper_compat)
+        groups.append((Path(folder).name, [r.metrics for r in loaded.runs]))
+    text = compare_markdown(groups)
+    if args.out is None:
+        print(text)
+    else:
+        write_text_atomic(args.out, text)
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
 def _cmd_verify_gradients(args: argparse.Namespace) -> int:
     from iamx.learn.theorem import main_verify_gradients
 
@@ -341,6 +362,15 @@ def build_parser() -> argparse.ArgumentParser:
         "solved, MR rows reuse the training t_first, one MR episode per update leaks "
         "into the training curve",
     )
+
+    p = add(
+        "compare",
+        _cmd_compare,
+        "results folders side by side (e.g. a fast sweep against its paper twin)",
+    )
+    p.add_argument("results_dirs", nargs="+", help="two or more; the first is the baseline")
+    p.add_argument("--out", help="write the markdown here (default: print it)")
+    p.add_argument("--paper-compat", action="store_true", help="as for report")
 
     p = add(
         "verify-gradients",
