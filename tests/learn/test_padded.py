@@ -107,3 +107,48 @@ def test_fast_policy_terms_equal_the_reference_with_gradients(name, ratio_mode, 
             getattr(fast_terms, field), getattr(ref_terms, field), rtol=1e-5, atol=1e-5
         )
     torch.testing.assert_close(fast_grad, ref_grad, rtol=1e-4, atol=1e-5)
+
+
+def test_grouped_layouts_group_by_size_and_restore_component_order():
+    from iamx.learn.padded import grouped_layouts
+
+    nvec = [100, 6, 4, 4, 4, 4, 7, 49]  # 10x10's action components
+    layouts, order = grouped_layouts(nvec)
+    assert [layout.components for layout in layouts] == [(0,), (7,), (1, 2, 3, 4, 5, 6)]
+    flat = [k for layout in layouts for k in layout.components]
+    assert [flat[i] for i in order.tolist()] == list(range(8))
+    # A group of one component needs no padding; the small ones pad 4-6 entries to 7.
+    assert [tuple(layout.index.shape) for layout in layouts] == [(1, 100), (1, 49), (6, 7)]
+    x = torch.arange(2 * 178, dtype=torch.float32).reshape(2, 178)
+    block = layouts[0].gather(x, float("-inf"))
+    assert block.data_ptr() == x.data_ptr(), "a dense group is a view, not a copy"
+
+
+@pytest.mark.parametrize("name", ["on-piam", "off-piam", "co-iam"])
+def test_fast_policy_terms_on_a_study_sized_action_space(name):
+    """10x10's components (one of 100, one of 49, six small): every group kind at once."""
+    from iamx.learn.variants import policy_terms
+
+    nvec = [100, 6, 4, 4, 4, 4, 7, 49]
+    g = torch.Generator().manual_seed(7)
+    base = torch.randn(64, sum(nvec), generator=g) * 3
+    mask = torch.rand(64, sum(nvec), generator=g) > 0.5
+    mask[0, 100:106] = False  # an empty row
+    variant = get_variant(name)
+    actions = sample_actions(variant, base, nvec, mask, form="action-paper").actions
+    old = torch.randn(len(nvec), 64, generator=g) * 0.1 - 1.0
+    out = {}
+    for fast in (True, False):
+        logits = base.clone().requires_grad_(True)
+        terms = policy_terms(
+            variant, logits, nvec, actions, old, mask, form="action-paper", fast=fast
+        )
+        (terms.ratio.sum() + terms.entropy.sum()).backward()
+        out[fast] = (terms, logits.grad)
+    (fast_terms, fast_grad), (ref_terms, ref_grad) = out[True], out[False]
+    for field in ("ratio", "entropy", "new_logprob"):
+        torch.testing.assert_close(
+            getattr(fast_terms, field), getattr(ref_terms, field), rtol=1e-5, atol=1e-5
+        )
+    torch.testing.assert_close(fast_grad, ref_grad, rtol=1e-4, atol=1e-5)
+    assert torch.equal(fast_terms.empty_rows, ref_terms.empty_rows)
