@@ -202,17 +202,17 @@ PRESETS: dict[str, dict[str, Any]] = {
     # SPEC C, exactly: these are the dataclass defaults.
     "paper": {},
     # Not the study's protocol: results are compared with paper's (results/fast-*), never mixed.
-    # The same 2048-step batch from 16 games, and one trunk for policy and value doing 4 epochs
-    # instead of two networks doing 10: ~1/5 of paper's update. Minibatches stay at 256, since
-    # the number of optimiser steps is what learning needs: with 4 minibatches of 512,
-    # off-piam on 4x4 was still at a return of 3.6 after 150k steps (paper: 40).
+    # The same 2048-step batch from 16 games, and the study's two networks doing 4 epochs
+    # instead of 10. Minibatches stay at 256: with 4 of 512, off-piam on 4x4 was still at a
+    # return of 3.6 after 150k steps (paper: 40). A shared trunk (arch "shared") halves the
+    # update again but failed penalty-0.1 on 4x4 (seed 1 learnt to do nothing: return 0) and
+    # cost co-iam its MR return (12 vs paper's 30); with separate networks both match paper.
     "fast": {
         "num_envs": 16,
         "num_steps": 128,
         "reset_each_rollout": False,
         "update_epochs": 4,
         "num_minibatches": 8,
-        "arch": "shared",
         # MR evaluation as in paper (8 games x 256 steps): each game must reach 200 steps to
         # finish an episode at all.
     },
