@@ -213,6 +213,21 @@ class Executor(ABC):
 # ---- local: a pool of subprocesses ---------------------------------------------------------
 
 
+def _spawn(job: TrainJob, cmd: list[str], executor: str) -> subprocess.Popen[bytes]:
+    """Start one train process, its output appended to the run's train.log."""
+    log = _open_log(job, cmd, executor)
+    try:
+        return subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=child_env(job.threads),
+        )
+    finally:
+        log.close()  # the child has its own copy of the descriptor
+
+
 class LocalExecutor(Executor):
     """Up to `jobs` train processes at once on this machine, each with `threads` torch threads
     (default cores // jobs)."""
@@ -241,18 +256,7 @@ class LocalExecutor(Executor):
         return f"local, {self.jobs} at once, {_plural(self.threads_per_run(), 'thread')} each"
 
     def submit(self, job: TrainJob) -> None:
-        cmd = train_command(job)
-        log = _open_log(job, cmd, self.name)
-        try:
-            proc = subprocess.Popen(
-                cmd,
-                stdin=subprocess.DEVNULL,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                env=child_env(job.threads),
-            )
-        finally:
-            log.close()  # the child has its own copy of the descriptor
+        proc = _spawn(job, train_command(job), self.name)
         self._procs[job.run_id] = (proc, time.monotonic())
 
     def wait(self, timeout: float) -> list[JobOutcome]:
@@ -305,18 +309,7 @@ def _ray_train_task(job: TrainJob) -> JobOutcome:
     and the new train process resumes from the run's checkpoint.
     """
     t0 = time.monotonic()
-    cmd = train_command(job, parent_pid=os.getpid())
-    log = _open_log(job, cmd, "ray")
-    try:
-        proc = subprocess.Popen(
-            cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=child_env(job.threads),
-        )
-    finally:
-        log.close()
+    proc = _spawn(job, train_command(job, parent_pid=os.getpid()), "ray")
     returncode = proc.wait()
     return JobOutcome(job.run_id, returncode, None, socket.gethostname(), time.monotonic() - t0)
 
