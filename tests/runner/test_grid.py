@@ -222,7 +222,8 @@ def test_run_id():
 
 def test_experiment_grids():
     grids = {p.stem: load_grid(p) for p in EXPERIMENTS.glob("*.toml")}
-    assert set(grids) >= {"paper", "huang2020", "smoke", "paper-4x4", "paper-10x10"}
+    columns = {f"paper-{m}": m for m in ("4x4", "10x10", "16x16", "24x24")}
+    assert set(grids) >= {"paper", "huang2020", "smoke", *columns}
     for stem, grid in grids.items():
         assert grid.name == stem
     paper = grids["paper"]
@@ -233,7 +234,7 @@ def test_experiment_grids():
     assert all(c == preset_config("paper", algo=c.algo, map=c.map, seed=c.seed,
                                   total_steps=1_000_000) for c in runs.values())  # fmt: skip
     # the column grids are exactly paper's runs, so their results can be merged
-    for column, map_name in (("paper-4x4", "4x4"), ("paper-10x10", "10x10")):
+    for column, map_name in columns.items():
         col = {r.run_id: r.config for r in grids[column].runs()}
         assert col == {rid: c for rid, c in runs.items() if c.map == map_name}
         assert len(col) == 20
