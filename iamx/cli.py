@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -532,6 +533,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:  # user input rejected with a message that says what was expected
         print(f"iamx: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # `iamx summary RUN | head`: the reader left, nothing went wrong
+        # Point stdout at devnull so the interpreter's final flush does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -60,6 +60,7 @@ __all__ = [
     "MaskForm",
     "MaskedMultiCategorical",
     "validate_nvec",
+    "valid_mass",
 ]
 
 #: The study's action-level masking multiplies invalid probabilities by this instead of 0.
@@ -122,6 +123,31 @@ def validate_nvec(nvec: Sequence[int] | np.ndarray | Tensor) -> tuple[int, ...]:
     if not values or any(n < 1 for n in values):
         raise ValueError(f"expected a non-empty nvec of positive ints, actual {list(values)}")
     return values
+
+
+def valid_mass(logits: Tensor, nvec: Sequence[int] | np.ndarray, mask: Tensor) -> Tensor:
+    """(K, B) I_k(s): the probability the *unmasked* policy puts on the entries the mask allows,
+    per component (Theorem 1's I(s) for one component; 0 on an empty row).
+
+    It is where off-piam's ratio π_θ(a)/π^ϖ_old(a) starts each update (I_k(s) for component k),
+    and how much of the unmasked policy, which MR evaluation plays, is spent on valid actions.
+
+    Args:
+        logits: (B, sum(nvec)) float.
+        mask: (B, sum(nvec)) bool (or 0/1), the sb3-contrib flat layout.
+    """
+    sizes = list(validate_nvec(nvec))
+    if tuple(logits.shape[-1:]) != (sum(sizes),) or tuple(mask.shape) != tuple(logits.shape):
+        raise ValueError(
+            f"expected logits and mask of shape (B, {sum(sizes)}), actual "
+            f"{tuple(logits.shape)} and {tuple(mask.shape)}"
+        )
+    valid = mask.bool()
+    rows = []
+    for lk, mk in zip(torch.split(logits, sizes, -1), torch.split(valid, sizes, -1), strict=True):
+        logp = torch.log_softmax(lk, dim=-1).masked_fill(~mk, -torch.inf)
+        rows.append(torch.logsumexp(logp, dim=-1).exp())
+    return torch.stack(rows)
 
 
 def _safe_log(p: Tensor) -> Tensor:

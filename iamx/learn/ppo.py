@@ -42,6 +42,7 @@ from iamx.learn.checkpoint import (
 )
 from iamx.learn.checkpoint import set_rng_state as restore_rng_state
 from iamx.learn.config import TrainConfig, config_changes
+from iamx.learn.distributions import valid_mass
 from iamx.learn.gae import GAEResult, compute_gae
 from iamx.learn.losses import policy_loss, value_loss
 from iamx.learn.mlp import MLPActorCritic
@@ -575,6 +576,11 @@ class Trainer:
         if cfg.norm_adv:  # over the whole batch, Bessel-corrected std
             b_adv = (b_adv - b_adv.mean()) / (b_adv.std() + 1e-10)
         shared = "shared" in self.optimizers
+        stats: dict[str, float] = {}
+        if b_mask is not None:  # before any step: the policy that collected the rollout
+            mass = self._valid_mass(b_obs, b_mask, mb)
+            if mass is not None:
+                stats["valid_mass"] = mass
         clipfracs: list[float] = []
         for _epoch in range(cfg.update_epochs):
             perm = torch.as_tensor(np.random.permutation(B), device=self.device)
@@ -612,7 +618,23 @@ class Trainer:
             "approx_kl": pl.approx_kl.item(),
             "clip_frac": float(np.mean(clipfracs)),
             "explained_variance": explained,
+            **stats,
         }
+
+    def _valid_mass(self, b_obs: torch.Tensor, b_mask: torch.Tensor, chunk: int) -> float | None:
+        """Mean over the batch and its non-empty component rows of I_k(s), the rollout
+        policy's unmasked probability of a valid entry (`distributions.valid_mass`).
+        Forward passes only: no RNG is drawn, so training is unchanged by it."""
+        total, rows = 0.0, 0
+        sizes = list(self.nvec)
+        with torch.no_grad():
+            for start in range(0, b_obs.shape[0], chunk):
+                mask = b_mask[start : start + chunk]
+                mass = valid_mass(self.model.logits(b_obs[start : start + chunk]), sizes, mask)
+                nonempty = torch.stack([m.any(-1) for m in torch.split(mask, sizes, -1)])
+                total += float(mass[nonempty].sum())
+                rows += int(nonempty.sum())
+        return total / rows if rows else None  # every row empty: nothing to say
 
     def _step(self, group: str, loss: torch.Tensor) -> None:
         opt = self.optimizers[group]

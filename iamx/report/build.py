@@ -391,6 +391,7 @@ _FIGURE_TITLES = {
     "returns.png": "Training episode return vs global step",
     "mr_returns.png": "Masking-removed (MR) evaluation return vs global step",
     "approx_kl.png": "Approx KL vs global step",
+    "valid_mass.png": "Valid mass I(s) of the unmasked policy vs global step",
 }
 
 

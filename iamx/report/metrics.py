@@ -138,6 +138,7 @@ class RunConfig:
     seed: int
     total_steps: int
     env: EnvInfo = None  # type: ignore[assignment]  # filled in by __post_init__
+    valid_mass: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.env is None:
@@ -537,6 +538,9 @@ class RunMetrics:
         paper_compat: True if computed with the reference analysis quirks.
         evals: the latest `/eval` message of each kind (`latest_evals`); empty without any.
         env: the run's environment (`EnvInfo`).
+        valid_mass: `/update` valid_mass of the first and the last update that logged it (the
+            unmasked policy's probability of a valid action); None for an unmasked variant or
+            a log from before it was logged.
     """
 
     run_id: str
@@ -552,6 +556,7 @@ class RunMetrics:
     paper_compat: bool = False
     evals: tuple[EvalMetrics, ...] = ()
     env: EnvInfo = None  # type: ignore[assignment]  # filled in by __post_init__
+    valid_mass: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.env is None:
@@ -578,6 +583,11 @@ class RunMetrics:
             "episodes": {"train": self.train.episodes, "mr": self.mr.episodes if self.mr else 0},
             "train": self.train.to_json(),
             "mr": self.mr.to_json() if self.mr else None,
+            "valid_mass": (
+                dict(zip(("first", "last"), self.valid_mass, strict=True))
+                if self.valid_mass
+                else None
+            ),
         }
 
 
@@ -629,6 +639,7 @@ def compute_metrics(log: RunLog, run_id: str, *, paper_compat: bool = False) -> 
     steps = [
         int(m.data["step"]) for m in log.messages if m.topic in _STEP_TOPICS and "step" in m.data
     ]
+    mass = [u["valid_mass"] for u in log.updates if "valid_mass" in u]
     return RunMetrics(
         run_id=run_id,
         algo=config.algo,
@@ -643,6 +654,7 @@ def compute_metrics(log: RunLog, run_id: str, *, paper_compat: bool = False) -> 
         paper_compat=paper_compat,
         evals=latest_evals(log.evals),
         env=env,
+        valid_mass=(float(mass[0]), float(mass[-1])) if mass else None,
     )
 
 
@@ -712,6 +724,12 @@ def summary_text(metrics: RunMetrics) -> str:
         if e.solve_threshold is None:
             t_solve += " (no solve threshold)"
         lines.append(f"    t_first {t_first}, t_solve {t_solve}")
+    if m.valid_mass:
+        first, last = m.valid_mass
+        lines.append(
+            f"  valid mass (the unmasked policy's probability of a valid action): {first:.3f} "
+            f"at the first update, {last:.3f} at the last"
+        )
     if not m.evals:
         lines.append(
             "  eval: none recorded (iamx eval RUN_DIR --mask-removed [--deterministic] adds one)"

@@ -2,9 +2,10 @@
 
 Files (fixed names, so a report can link them): `returns.png` (training episode return vs global
 step), `mr_returns.png` (MR evaluation return vs step, masked variants), `approx_kl.png` (approx
-KL of each update vs step). One panel per map (environment: a μRTS map or any other env), one
-line per variant: the mean over seeds with ±1 standard deviation shading (sample std, ddof = 1,
-as in Table 2; no shading for one seed).
+KL of each update vs step), `valid_mass.png` (the unmasked policy's probability of a valid
+action, `/update` valid_mass: masked variants, logs from 2026-12-16 on). One panel per map
+(environment: a μRTS map or any other env), one line per variant: the mean over seeds with
+±1 standard deviation shading (sample std, ddof = 1, as in Table 2; no shading for one seed).
 
 How seeds are averaged: each seed's episode returns are smoothed by a trailing moving average of
 10 episodes (the first episodes average what exists so far), episodes that end at the same step
@@ -47,6 +48,7 @@ SMOOTH_EPISODES = 10
 RETURNS_PNG = "returns.png"
 MR_RETURNS_PNG = "mr_returns.png"
 APPROX_KL_PNG = "approx_kl.png"
+VALID_MASS_PNG = "valid_mass.png"
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,7 @@ class RunCurves:
             reference's curve had it; see `metrics.collide_mr_into_train`).
         mr: MR evaluation episode returns (empty for unmasked variants).
         approx_kl: `/update` approx_kl.
+        valid_mass: `/update` valid_mass (empty for unmasked variants and older logs).
         greedy_mr: (checkpoint step, mean return) of the run's latest greedy mask-removed
             `/eval`; None without one.
     """
@@ -95,6 +98,7 @@ class RunCurves:
     train: Series
     mr: Series
     approx_kl: Series
+    valid_mass: Series
     greedy_mr: tuple[int, float] | None = None
 
 
@@ -118,6 +122,7 @@ def run_curves(log: RunLog, config: RunConfig, *, paper_compat: bool = False) ->
         train=Series.of(train, "r_episode"),
         mr=Series.of(log.mr_episodes, "r_episode"),
         approx_kl=Series.of(log.updates, "approx_kl"),
+        valid_mass=Series.of([u for u in log.updates if "valid_mass" in u], "valid_mass"),
         greedy_mr=greedy,
     )
 
@@ -208,7 +213,7 @@ def plot_panels(
 ) -> Path | None:
     """Write one PNG with a panel per map and a mean ± std line per variant; None if no data.
 
-    `which` names the `RunCurves` series to plot ("train", "mr" or "approx_kl").
+    `which` names the `RunCurves` series to plot ("train", "mr", "approx_kl" or "valid_mass").
     """
     runs = [r for r in runs if getattr(r, which).steps.size]
     if not runs:
@@ -268,6 +273,13 @@ def write_plots(runs: Sequence[RunCurves], plots_dir: str | os.PathLike[str]) ->
         # approx KL is one value per update and the updates of all seeds share their steps, so
         # it is averaged unsmoothed.
         ("approx_kl", APPROX_KL_PNG, "approx KL", "Approx KL per update (mean ± 1 std)", 1),
+        (
+            "valid_mass",
+            VALID_MASS_PNG,
+            "valid mass I(s)",
+            "Unmasked policy's probability of a valid action, per update (mean ± 1 std)",
+            1,
+        ),
     ]
     written = []
     for which, name, ylabel, title, window in specs:

@@ -47,6 +47,11 @@ def test_every_variant_trains_on_every_map(tmp_path, algo, map_name):
     masked = algo in ("on-piam", "off-piam", "co-iam")
     assert topics.count("/episode/mr") == (2 if masked else 0)
     assert (run / "checkpoints" / "final.pt").exists()
+    (update,) = messages(run, "/update")
+    # only a variant that collects masks can say how much of π lies on valid actions
+    assert ("valid_mass" in update) == masked
+    if masked:
+        assert 0 < update["valid_mass"] < 1
 
 
 class Spy(Trainer):

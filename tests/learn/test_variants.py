@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from iamx.learn.distributions import MaskError, MaskForm
+from iamx.learn.distributions import MaskError, MaskForm, valid_mass
 from iamx.learn.networks import Arch
 from iamx.learn.variants import (
     CO_IAM,
@@ -105,6 +105,28 @@ def test_joint_ratio_and_summed_entropy_by_hand(name):
     summed = [entropy[0][b] + entropy[1][b] for b in range(2)]
     torch.testing.assert_close(terms.entropy, t(summed), rtol=1e-12, atol=1e-12)
     assert terms.ratio.shape == (2,) and terms.new_logprob.shape == (2, 2)
+
+
+# Valid mass I_k(s) of the fixture: the unmasked probability of the allowed entries.
+VALID_MASS = [[4 / 6, 6 / 10], [1.0, 3 / 4]]
+
+
+def test_valid_mass_by_hand_and_zero_on_an_empty_row():
+    torch.testing.assert_close(valid_mass(LOGITS, NVEC, MASK), t(VALID_MASS), rtol=1e-12, atol=0)
+    empty = MASK.clone()
+    empty[1, 3:] = False  # component 1 of row 1: nothing allowed
+    assert valid_mass(LOGITS, NVEC, empty)[1, 1] == 0
+    with pytest.raises(ValueError, match=r"shape \(B, 5\)"):
+        valid_mass(LOGITS, NVEC, MASK[:, :4])
+
+
+@pytest.mark.parametrize("form", FORMS)
+def test_off_piam_ratio_starts_each_update_at_the_valid_mass(form):
+    """Before the first step of an update the numerator is π_old(a), the stored denominator
+    π^ϖ_old(a) = π_old(a) / I(s): the ratio is I(s), whatever action was sampled."""
+    old = stored_logprob(OFF_PIAM, LOGITS, NVEC, ACTIONS, MASK, form=form)
+    terms = policy_terms(OFF_PIAM, LOGITS, NVEC, ACTIONS, old, MASK, form=form)
+    torch.testing.assert_close(terms.ratio, t(VALID_MASS), rtol=1e-12, atol=0)
 
 
 def test_ratio_keeps_the_graph_to_the_logits():

@@ -10,6 +10,9 @@ import pytest
 from matplotlib import image as mpimg
 
 from iamx.report import ReportError, build_report, load_runs
+from iamx.report.metrics import compute_metrics, run_config, summary_text
+from iamx.report.plots import run_curves
+from iamx.runlog import Channel, read_run_log
 from tests.report.conftest import series_messages, write_run
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -101,6 +104,31 @@ def test_plots_are_written_and_linked_relative(results_dir, tmp_path):
         assert link in md
         assert (out.parent / urllib.parse.unquote(link[2:-1])).is_file()
     assert not list(out.parent.glob(".*.tmp"))  # atomic writes leave no temp files
+
+
+def test_valid_mass_figure_from_the_updates_that_log_it(results_dir, tmp_path):
+    """Logs from before valid_mass was logged (all of the fixture's updates but the masked run's)
+    get no such curve; a masked run's valid_mass per update is plotted and read back in order."""
+    messages = series_messages([0, 5, 40, 41], [[1.0]] * 4)
+    for channel, data in messages:
+        if channel is Channel.UPDATE:
+            data["valid_mass"] = 0.5 + 0.1 * data["update"]
+    path, _ = write_run(
+        results_dir, "off-piam__4x4__s1", messages, algo="off-piam", map_name="4x4", seed=1,
+        total_steps=1000,
+    )  # fmt: skip
+    good_run(results_dir, "on-piam__4x4__s1")  # no valid_mass in its updates
+    out = tmp_path / "report.md"
+    md = build_report(results_dir, out, on_warning=None)
+    check_png(tmp_path / "valid_mass.png")
+    assert "](valid_mass.png)" in md
+    log = read_run_log(path)
+    curves = run_curves(log, run_config(log))
+    np.testing.assert_allclose(curves.valid_mass.values, [0.6, 0.7, 0.8, 0.9])
+    metrics = compute_metrics(log, "off-piam__4x4__s1")
+    assert metrics.valid_mass == pytest.approx((0.6, 0.9))
+    assert "0.600 at the first update, 0.900 at the last" in summary_text(metrics)
+    assert metrics.to_json()["valid_mass"] == pytest.approx({"first": 0.6, "last": 0.9})
 
 
 def test_plots_default_next_to_the_markdown_and_no_mr_figure_without_mr(results_dir, tmp_path):

@@ -71,7 +71,9 @@ def test_to_json_shape(log):
         "seed",
         "env",
         "complete",
+        "valid_mass",
     }
+    assert data["valid_mass"] is None  # this log's updates predate it
     assert set(data["train"]) == {
         "r_episode",
         "a_null",
