@@ -39,6 +39,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from iamx.runlog import Channel, RunLog
 
 LAST_N = 10
@@ -257,6 +259,25 @@ def first_step(episodes: Sequence[Episode], threshold: float | None, *, strict: 
     return None
 
 
+SOLVED_WINDOW = 100
+"""Episodes in gymnasium's "solved" convention: the mean return of 100 consecutive episodes."""
+
+
+def first_mean_step(
+    episodes: Sequence[Episode], threshold: float | None, window: int = SOLVED_WINDOW
+) -> int | None:
+    """Step of the episode (file order) that first completes `window` consecutive episodes
+    whose mean return is >= `threshold` (gymnasium's "solved"); None if never, if there are
+    fewer than `window` episodes, or without a threshold."""
+    if threshold is None or len(episodes) < window:
+        return None
+    returns = np.array([float(e["r_episode"]) for e in episodes])
+    means = np.convolve(returns, np.ones(window) / window, mode="valid")
+    # the float sum of 100 returns can land a hair below an exact threshold
+    hits = np.flatnonzero(means >= threshold - 1e-9 * max(1.0, abs(threshold)))
+    return int(episodes[hits[0] + window - 1]["step"]) if hits.size else None
+
+
 def collide_mr_into_train(train: Sequence[Episode], mr: Sequence[Episode]) -> list[Episode]:
     """The reference's training curve: `train` with each update's FIRST MR episode inserted.
 
@@ -316,6 +337,9 @@ class EpisodeMetrics:
         a_invalid: mean per-episode count of actions the mask marked invalid, over the last 10.
         solve_threshold, first_threshold: the thresholds used (the run's env's); None: t_solve
             is "never", t_first undefined.
+        t_solve_mean_step, t_solve_mean: step (and fraction) at which the mean of 100
+            consecutive episodes first reaches solve_threshold (gymnasium's "solved"; not in
+            the study, whose t_solve is one episode's return); None when never.
     """
 
     episodes: int
@@ -330,6 +354,8 @@ class EpisodeMetrics:
     a_invalid: float | None = None
     solve_threshold: float | None = SOLVE_RETURN
     first_threshold: float | None = MICRORTS_FIRST_RETURN
+    t_solve_mean_step: int | None = None
+    t_solve_mean: float | None = None
 
     @property
     def t_first_defined(self) -> bool:
@@ -337,8 +363,8 @@ class EpisodeMetrics:
         return self.first_threshold is not None
 
     def to_json(self) -> dict[str, Any]:
-        """{"r_episode", "a_null", "a_busy", "a_owner", "a_invalid", "t_first", "t_solve"}, t_*
-        as fractions (null when never, or for t_first when undefined)."""
+        """{"r_episode", "a_null", "a_busy", "a_owner", "a_invalid", "t_first", "t_solve",
+        "t_solve_mean100"}, t_* as fractions (null when never, or for t_first when undefined)."""
         return {
             "r_episode": self.r_episode,
             "a_null": self.a_null,
@@ -347,6 +373,7 @@ class EpisodeMetrics:
             "a_invalid": self.a_invalid,
             "t_first": self.t_first,
             "t_solve": self.t_solve,
+            "t_solve_mean100": self.t_solve_mean,
         }
 
 
@@ -376,6 +403,7 @@ def episode_metrics(
     t_solve_step = first_step(episodes, solve_threshold, strict=False)
     if t_solve_step is None and never_solved_as_zero and solve_threshold is not None:
         t_solve_step = 0  # QUIRK (paper-compat only): failed runs look fastest
+    t_mean_step = first_mean_step(episodes, solve_threshold)
     return EpisodeMetrics(
         episodes=len(episodes),
         r_episode=last_mean(returns),
@@ -389,6 +417,8 @@ def episode_metrics(
         a_invalid=counts["a_invalid"],
         solve_threshold=solve_threshold,
         first_threshold=first_threshold,
+        t_solve_mean_step=t_mean_step,
+        t_solve_mean=None if t_mean_step is None else t_mean_step / total_steps,
     )
 
 
@@ -723,6 +753,10 @@ def summary_text(metrics: RunMetrics) -> str:
         t_solve = _fmt_t(e.t_solve_step, e.t_solve)
         if e.solve_threshold is None:
             t_solve += " (no solve threshold)"
+        else:
+            mean100 = _fmt_t(e.t_solve_mean_step, e.t_solve_mean)
+            thr = f"{e.solve_threshold:g}"
+            t_solve += f"; {SOLVED_WINDOW}-episode mean >= {thr}: {mean100}"
         lines.append(f"    t_first {t_first}, t_solve {t_solve}")
     if m.valid_mass:
         first, last = m.valid_mass

@@ -11,7 +11,13 @@ from iamx.report import (
     summarize_run,
     summary_text,
 )
-from iamx.report.metrics import collide_mr_into_train, first_step, last_mean
+from iamx.report.metrics import (
+    collide_mr_into_train,
+    episode_metrics,
+    first_mean_step,
+    first_step,
+    last_mean,
+)
 from iamx.runlog import read_run_log
 from tests.report.conftest import episode, series_messages, write_run
 from tests.report.conftest import run_config as config_msg
@@ -75,6 +81,7 @@ def test_to_json_shape(log):
     }
     assert data["valid_mass"] is None  # this log's updates predate it
     assert set(data["train"]) == {
+        "t_solve_mean100",
         "r_episode",
         "a_null",
         "a_busy",
@@ -182,6 +189,20 @@ def test_collision_inserts_each_updates_first_mr_episode():
     # update's rollout).
     merged = collide_mr_into_train([episode(100, 1, 0)], [episode(100, 9, 1)])
     assert [e["r_episode"] for e in merged] == [1, 9]
+
+
+def test_solved_by_the_mean_of_100_episodes_beside_the_first_episode():
+    # 99 episodes at 0, one lucky 10 (t_solve, the study's), then 100 at 8: the 100-episode
+    # mean first reaches 8 when the lucky one has left the window and only 8s remain in it.
+    returns = [0.0] * 50 + [10.0] + [0.0] * 49 + [8.0] * 100
+    eps = [episode(10 * (i + 1), r) for i, r in enumerate(returns)]
+    m = episode_metrics(eps, 2000, solve_threshold=8.0)
+    assert m.t_solve_step == 510 and m.t_solve == 510 / 2000
+    assert m.t_solve_mean_step == 2000 and m.t_solve_mean == 1.0
+    assert first_mean_step(eps[:150], 8.0) is None  # the mean of the last 100 is 4.1
+    assert first_mean_step(eps[:99], 0.0) is None  # fewer than 100 episodes: never
+    assert first_mean_step(eps, None) is None
+    assert first_mean_step([episode(1, 0.1)] * 100, 0.1) == 1  # 100 x 0.1 sums below 10.0
 
 
 def test_pure_helpers():
