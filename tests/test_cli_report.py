@@ -273,7 +273,10 @@ def test_summary_of_a_gymnasium_run(tmp_path, capsys):
         "  env Taxi-v4 (gymnasium): t_solve at return >= 8, t_first undefined (no first threshold)",
     ]
     assert "  train: 3 episodes; last 10: r_episode -60.67, a_invalid 1.00" in lines
-    assert "    t_first – (no first threshold), t_solve step 110 (11.0%)" in lines
+    assert (
+        "    t_first – (no first threshold), t_solve step 110 (11.0%); 100-episode mean >= 8: never"
+        in lines
+    )  # 3 episodes: too few for a mean of 100
     assert "  MR: 3 episodes; last 10: r_episode -50.00, a_invalid 9.00" in lines
     assert lines[-1].endswith("r_episode 5.00 ± 1.00, length 200.00 ± 0.00, a_invalid 2.00 ± 0.00")
     assert main(["summary", str(root / "on-piam__Taxi-v4__s1"), "--json"]) == 0

@@ -157,7 +157,10 @@ def test_gymnasium_summary(taxi):
         "  env Taxi-v4 (gymnasium): t_solve at return >= 8, t_first undefined (no first threshold)"
     )
     assert "  train: 12 episodes; last 10: r_episode 6.10, a_invalid 1.00" in lines
-    assert "    t_first – (no first threshold), t_solve step 310 (31.0%)" in lines
+    assert (
+        "    t_first – (no first threshold), t_solve step 310 (31.0%); 100-episode mean >= 8: never"
+        in lines
+    )
     assert "a_null" not in text
     assert "r_episode 8.00 ± 1.00, length 200.00 ± 0.00, a_invalid 3.00 ± 0.00" in text
     data = summary_json(loaded["on-piam__Taxi-v4__s1"])
