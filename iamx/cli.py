@@ -104,6 +104,45 @@ def _read_config_file(path: str) -> dict[str, object]:
     return data
 
 
+GRID_AXES = ("algorithms", "maps", "envs", "seeds")
+
+
+def _grid_cell(path: str, data: dict[str, object], args: argparse.Namespace) -> dict[str, object]:
+    """The config of the one run of grid file `path` that --algo, --env and --seed pick (each
+    narrows the grid's runs; together they must leave exactly one): what `iamx sweep` would
+    train for that cell."""
+    from iamx.learn.variants import get_variant
+    from iamx.runner.grid import parse_grid
+
+    grid = parse_grid(data, source=Path(path))
+    if args.preset is not None and args.preset != grid.preset:
+        raise ValueError(f"--preset {args.preset}: {path} is a grid of preset {grid.preset!r}")
+    algo = get_variant(args.algo).name if args.algo is not None else None
+
+    def picked(run_id: str, algo_name: str, source: str, seed: int) -> bool:
+        label = run_id.split("__")[1]
+        env_ok = args.map is None or args.map in (source, label)
+        if args.map is not None and args.map.endswith(".xml"):
+            env_ok = Path(args.map).resolve() == Path(source)
+        return (
+            (algo is None or algo_name == algo)
+            and env_ok
+            and (args.seed is None or seed == args.seed)
+        )
+
+    runs = grid.runs()
+    chosen = [r for r in runs if picked(r.run_id, r.config.algo, r.config.map, r.config.seed)]
+    if len(chosen) != 1:
+        example = runs[0].run_id
+        a, e, s = example.split("__")
+        raise ValueError(
+            f"--config {path}: a grid of {len(runs)} runs, and {len(chosen)} of them match; "
+            f"pick one with --algo, --env and --seed (run {example} is --algo {a} --env {e} "
+            f"--seed {s[1:]})"
+        )
+    return chosen[0].config.to_dict()
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -116,6 +155,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"--map {args.map} and --env {args.env}: give one (--map is --env)")
     if args.env is not None:
         args.map = args.env
+    base: dict[str, object] = {}
+    if args.config:
+        base = _read_config_file(args.config)
+    grid_cell = any(axis in base for axis in GRID_AXES)
+    if grid_cell:  # a grid file: the flags pick its cell, they do not override it
+        base = _grid_cell(args.config, base, args)
     for flag, key in (
         ("algo", "algo"),
         ("map", "map"),
@@ -124,11 +169,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         ("device", "device"),
         ("threads", "torch_threads"),
     ):
-        if getattr(args, flag) is not None:
+        if getattr(args, flag) is not None and not (grid_cell and flag in ("algo", "map", "seed")):
             overrides[key] = getattr(args, flag)
-    base: dict[str, object] = {}
-    if args.config:
-        base = _read_config_file(args.config)
     file_preset = base.pop("preset", None)
     cfg = preset_config(str(args.preset or file_preset or "paper"), **{**base, **overrides})
 
@@ -352,7 +394,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int)
     p.add_argument("--steps", type=int, help="total training steps (the paper: 1000000)")
     p.add_argument("--preset", help="paper (the study's protocol; default) or fast")
-    p.add_argument("--config", help="a TOML/JSON file of config fields (flags override it)")
+    p.add_argument(
+        "--config",
+        help="a TOML/JSON file of config fields (flags override it), or a grid file: then "
+        "--algo, --env and --seed pick the one run of it to train, as iamx sweep would",
+    )
     p.add_argument("--device", help="cpu or cuda")
     p.add_argument("--threads", type=int, help="torch threads for this run")
     p.add_argument(

@@ -62,3 +62,46 @@ def test_train_rejects_an_unknown_key(tmp_path, capsys):
     assert code == 2
     assert "unknown key 'gama' (did you mean 'gamma'?)" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+GRID = """
+name = "cells"
+algorithms = ["on-piam", "off-piam"]
+maps = ["4x4"]
+seeds = [1, 2]
+total_steps = 128
+[train]
+num_steps = 64
+num_minibatches = 2
+update_epochs = 1
+mr_steps = 32
+mr_num_envs = 2
+"""
+
+
+def test_train_with_a_grid_file_trains_the_cell_the_flags_pick(tmp_path, capsys):
+    import json
+
+    from iamx.runner.grid import load_grid
+
+    grid = tmp_path / "cells.toml"
+    grid.write_text(GRID)
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(grid), "--algo", "off-piam", "--seed", "2",
+                 "--env", "4x4", "--quiet", "--out", str(out)]) == 0  # fmt: skip
+    (cell,) = [r for r in load_grid(grid).runs() if r.run_id == "off-piam__4x4__s2"]
+    written = json.loads((out / "config.json").read_text())
+    expected = cell.config.to_dict()
+    assert {k: v for k, v in written.items() if k != "torch_threads"} == {
+        k: v for k, v in expected.items() if k != "torch_threads"
+    }  # what iamx sweep would have trained for that cell
+    assert (out / "policy.pt").exists()
+    # ambiguous, or a preset the grid does not have: one line, exit 2, nothing written
+    capsys.readouterr()
+    assert main(["train", "--config", str(grid), "--seed", "1", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "a grid of 4 runs, and 2 of them match" in err and "--algo on-piam" in err
+    assert main(["train", "--config", str(grid), "--algo", "on-piam", "--seed", "1",
+                 "--preset", "fast", "--out", str(tmp_path / "x")]) == 2  # fmt: skip
+    assert "a grid of preset 'paper'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
