@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from iamx.learn.distributions import valid_mass
 from iamx.learn.ppo import load_policy
 
 PICKUP, DROPOFF = 4, 5
@@ -31,12 +32,11 @@ def probe(run_dir: str) -> str:
     if trainer.normalizer is not None:
         obs = trainer.normalizer.normalize(obs)
     with torch.no_grad():
-        logits = trainer.model.logits(torch.as_tensor(obs)).numpy()
-    p = np.exp(logits - logits.max(axis=1, keepdims=True))
-    p /= p.sum(axis=1, keepdims=True)
-    valid_mass = (p * masks).sum(axis=1)
-    masked = p * masks / valid_mass[:, None]
-    lines = [f"{run_dir}: mean valid mass I(s) {valid_mass.mean():.3f}"]
+        logits = trainer.model.logits(torch.as_tensor(obs))
+        mass = valid_mass(logits, [taxi.action_space.n], torch.as_tensor(masks))[0].numpy()
+        p = torch.softmax(logits, dim=-1).numpy()
+    masked = p * masks / mass[:, None]
+    lines = [f"{run_dir}: mean valid mass I(s) {mass.mean():.3f}"]
     for a, name in ((PICKUP, "pick-up"), (DROPOFF, "drop-off")):
         ok = masks[:, a]
         lines.append(

@@ -112,26 +112,29 @@ def _grid_cell(path: str, data: dict[str, object], args: argparse.Namespace) -> 
     narrows the grid's runs; together they must leave exactly one): what `iamx sweep` would
     train for that cell."""
     from iamx.learn.variants import get_variant
-    from iamx.runner.grid import parse_grid
+    from iamx.runner.grid import RunSpec, parse_grid
 
     grid = parse_grid(data, source=Path(path))
     if args.preset is not None and args.preset != grid.preset:
         raise ValueError(f"--preset {args.preset}: {path} is a grid of preset {grid.preset!r}")
     algo = get_variant(args.algo).name if args.algo is not None else None
 
-    def picked(run_id: str, algo_name: str, source: str, seed: int) -> bool:
-        label = run_id.split("__")[1]
-        env_ok = args.map is None or args.map in (source, label)
-        if args.map is not None and args.map.endswith(".xml"):
-            env_ok = Path(args.map).resolve() == Path(source)
+    def picked(spec: RunSpec) -> bool:
+        cfg, label = spec.config, spec.run_id.split("__")[1]
+        if args.map is None:
+            env_ok = True
+        elif args.map.endswith(".xml"):  # the grid holds XML maps as absolute paths
+            env_ok = Path(args.map).resolve() == Path(cfg.map)
+        else:
+            env_ok = args.map in (cfg.map, label)
         return (
-            (algo is None or algo_name == algo)
+            (algo is None or cfg.algo == algo)
             and env_ok
-            and (args.seed is None or seed == args.seed)
+            and (args.seed is None or cfg.seed == args.seed)
         )
 
     runs = grid.runs()
-    chosen = [r for r in runs if picked(r.run_id, r.config.algo, r.config.map, r.config.seed)]
+    chosen = [r for r in runs if picked(r)]
     if len(chosen) != 1:
         example = runs[0].run_id
         a, e, s = example.split("__")
