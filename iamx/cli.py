@@ -149,9 +149,15 @@ def _grid_cell(path: str, data: dict[str, object], args: argparse.Namespace) -> 
 def _cmd_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from iamx.learn.config import preset_config
+    from iamx.learn.config import (
+        PRESETS,
+        TrainConfig,
+        default_preset,
+        preset_config,
+    )
     from iamx.learn.ppo import Trainer
     from iamx.provenance import run_metadata
+    from iamx.runner.grid import run_id
 
     overrides = _parse_overrides(args.set)
     if args.map is not None and args.env is not None and args.map != args.env:
@@ -175,7 +181,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if getattr(args, flag) is not None and not (grid_cell and flag in ("algo", "map", "seed")):
             overrides[key] = getattr(args, flag)
     file_preset = base.pop("preset", None)
-    cfg = preset_config(str(args.preset or file_preset or "paper"), **{**base, **overrides})
+    preset = args.preset or file_preset
+    if preset is None:  # an env iamx has measured trains at its settings, all else at paper
+        env = str(overrides.get("map", base.get("map", TrainConfig.map)))
+        preset = default_preset(env)
+        if preset != "paper":
+            print(
+                f"{env}: preset {preset!r}, iamx's settings measured on this env "
+                f"({', '.join(f'{k}={v}' for k, v in PRESETS[preset].items())}); --preset "
+                "paper trains at the study's protocol",
+                file=sys.stderr,
+            )
+    cfg = preset_config(str(preset), **{**base, **overrides})
+    if args.out is None:
+        args.out = str(Path("runs") / run_id(cfg.algo, cfg.map, cfg.seed))
 
     def progress(step: int, total: int, recent: float | None, sps: float) -> None:
         bar.n = step
@@ -396,7 +415,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int)
     p.add_argument("--steps", type=int, help="total training steps (the paper: 1000000)")
-    p.add_argument("--preset", help="paper (the study's protocol; default) or fast")
+    p.add_argument(
+        "--preset",
+        help="paper (the study's protocol; the default), fast, or taxi (the default for "
+        "Taxi-v4: settings measured on it)",
+    )
     p.add_argument(
         "--config",
         help="a TOML/JSON file of config fields (flags override it), or a grid file: then "
@@ -411,7 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override any config field, e.g. --set mr_interval=5 (repeatable)",
     )
-    p.add_argument("--out", required=True, help="run directory (run.mcap, checkpoints/)")
+    p.add_argument(
+        "--out",
+        help="run directory (run.mcap, checkpoints/); default runs/ALGO__ENV__sSEED, the id a "
+        "sweep gives the run",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = add("sweep", _cmd_sweep, "train every run of a grid file, resumably (local or Ray)")

@@ -105,3 +105,42 @@ def test_train_with_a_grid_file_trains_the_cell_the_flags_pick(tmp_path, capsys)
                  "--preset", "fast", "--out", str(tmp_path / "x")]) == 2  # fmt: skip
     assert "a grid of preset 'paper'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_taxi_preset_trains_what_the_taxi_grid_trains():
+    from pathlib import Path
+
+    from iamx.learn.config import default_preset, preset_config
+    from iamx.runner.grid import load_grid
+
+    grid = load_grid(Path(__file__).parent.parent / "experiments" / "taxi.toml")
+    assert default_preset("Taxi-v4") == "taxi" and default_preset("10x10") == "paper"
+    for run in grid.runs():
+        cfg = run.config
+        alone = preset_config(default_preset(cfg.map), algo=cfg.algo, map=cfg.map, seed=cfg.seed)
+        assert alone.replace(preset=cfg.preset) == cfg, run.run_id
+
+
+def test_train_defaults_to_the_envs_preset_and_the_sweeps_run_id(tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["train", "--env", "Taxi-v4", "--algo", "off-piam", "--seed", "1", "--steps", "2048"]
+    assert main([*argv, "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "preset 'taxi'" in err and "ent_coef=0.1" in err and "--preset paper" in err
+    written = json.loads((tmp_path / "runs/off-piam__Taxi-v4__s1/config.json").read_text())
+    assert written["preset"] == "taxi" and written["ent_coef"] == 0.1
+    assert written["norm_obs"] is False and written["total_steps"] == 2048  # --steps still wins
+    # naming a preset keeps it; a study map trains at paper without a word about presets
+    assert main([*argv, "--preset", "paper", "--out", "p", "--quiet"]) == 0
+    written = json.loads((tmp_path / "p/config.json").read_text())
+    assert written["preset"] == "paper" and written.get("ent_coef") is None
+    capsys.readouterr()
+    four = ["train", "--env", "4x4", "--steps", "64", "--set", "num_steps=64", "--set",
+            "num_minibatches=2", "--set", "update_epochs=1", "--set", "mr_steps=32", "--set",
+            "mr_num_envs=2", "--quiet"]  # fmt: skip
+    assert main(four) == 0
+    assert "preset" not in capsys.readouterr().err
+    written = json.loads((tmp_path / "runs/on-piam__4x4__s1/config.json").read_text())
+    assert written["preset"] == "paper"

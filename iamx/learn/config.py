@@ -280,6 +280,34 @@ PRESETS: dict[str, dict[str, Any]] = {
         # finish an episode at all.
     },
 }
+# Not the study's protocol: settings measured on gymnasium's Taxi-v4, exactly those of
+# experiments/taxi.toml (a test keeps the two equal; results/taxi holds its 20 runs):
+# - no observation normalisation: the observation is a one-hot of 500 states, which normalising
+#   blows up to ~20 for states seldom seen;
+# - an unclipped value loss: clipped, a value moves at most 0.2 per update, and Taxi's returns
+#   span -200 to +20;
+# - ent_coef 0.1 for every variant: at 0.01 off-piam's update lowers the hidden pick-up and
+#   drop-off also where they are valid, and it never delivers (results/taxi-ent0.01);
+# - 600k steps: off-piam seed 1 reaches a 100-episode mean of 8 at 273k, co-iam's slowest solving
+#   seed at 295k.
+PRESETS["taxi"] = {
+    **PRESETS["fast"],
+    "total_steps": 600_000,
+    "norm_obs": False,
+    "clip_value": False,
+    "ent_coef": 0.1,
+    "mr_interval": 4,
+}
+
+#: The preset ``iamx train`` takes for an env when neither ``--preset`` nor ``--config`` names
+#: one: settings measured on that env. Every other env (the study's maps included) trains at
+#: ``paper``. A grid always trains at the preset it names (default ``paper``).
+ENV_PRESETS: dict[str, str] = {"Taxi-v4": "taxi"}
+
+
+def default_preset(env: str) -> str:
+    """The preset ``iamx train`` uses for `env` (a ``TrainConfig.map``) when none is named."""
+    return ENV_PRESETS.get(env, "paper")
 
 
 def preset_config(preset: str = "paper", **overrides: Any) -> TrainConfig:

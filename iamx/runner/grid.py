@@ -223,10 +223,13 @@ class Grid:
 
 def run_id(algo: str, env: str | EnvEntry, seed: int) -> str:
     """``{algo}__{env}__s{seed}``. `env` is an `EnvEntry` (its name) or, as before environments,
-    a map: a study map's name, or a map file, which gives its stem with characters other than
-    letters, digits, ``.``, ``_`` and ``-`` replaced by ``_`` (the id is a directory name and is
-    printed in progress lines, so it should need no quoting)."""
-    label = env.name if isinstance(env, EnvEntry) else _map_label(env)
+    a source string: a study map's name, a map file's stem, or a gymnasium source, with
+    characters other than letters, digits, ``.``, ``_`` and ``-`` replaced by ``_`` (the id is a
+    directory name and is printed in progress lines, so it should need no quoting)."""
+    if isinstance(env, EnvEntry):
+        label = env.name
+    else:
+        label = _map_label(env) if _is_microrts(env) else _safe_label(env)
     return f"{algo}__{label}__s{seed}"
 
 
