@@ -3,6 +3,7 @@ through the command line as a user runs them: train, eval, summary, report and s
 the three mask conventions, Discrete and MultiDiscrete."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -77,3 +78,44 @@ def test_sweep_over_users_envs_in_every_convention(tmp_path):
     )  # fmt: skip
     assert report.returncode == 0, report.stderr[-2000:]
     assert "tests.envs.userenvs_MultiDiscreteMaskEnv-v0" in report.stdout
+
+
+def _readme_blocks(lang: str) -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Your own environment") :]
+    return [b.split("\n", 1)[1] for b in section.split("```")[1::2] if b.startswith(lang)]
+
+
+@pytest.mark.slow
+def test_the_readmes_own_environment_runs_from_outside_the_project(tmp_path):
+    """The README's mygame.py, saved in a folder of its own (nothing of iamx's tests on the
+    path), trains, evaluates and sweeps through the commands the README gives."""
+    (code,) = [b for b in _readme_blocks("python") if b.startswith("# mygame.py")]
+    (tmp_path / "mygame.py").write_text(code)
+    (grid,) = [b for b in _readme_blocks("toml") if "mygame:" in b]
+    (tmp_path / "mine.toml").write_text(grid + "total_steps = 2048\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+
+    def iamx(*args: str) -> str:
+        cmd = [sys.executable, "-m", "iamx", *args]
+        done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True,
+                              timeout=600)  # fmt: skip
+        assert done.returncode == 0, (args, done.stderr[-2000:])
+        return done.stdout
+
+    lines = [ln for b in _readme_blocks("bash") if "mygame:" in b for ln in b.splitlines()]
+    assert lines, "the README trains mygame"
+    for line in lines:
+        for command in line.split("&&"):
+            words = command.split()
+            assert words[0] == "iamx"
+            if "--steps" in words:  # the README's 50k steps, shortened for the suite
+                words[words.index("--steps") + 1] = "2048"
+            iamx(*words[1:])
+    assert (tmp_path / "runs/game/policy.pt").exists()
+    iamx("sweep", "mine.toml", "--jobs", "2")
+    done = sorted(
+        p.name for p in (tmp_path / "results/mine").iterdir() if (p / "done.json").exists()
+    )
+    assert len(done) == 12 and "off-piam__mygame_MethodGame-v0__s2" in done
+    assert "mygame_Game-v0" in iamx("report", "results/mine")
