@@ -150,6 +150,19 @@ def valid_mass(logits: Tensor, nvec: Sequence[int] | np.ndarray, mask: Tensor) -
     return torch.stack(rows)
 
 
+def joint_valid_mass(mass: Tensor, nonempty: Tensor) -> Tensor:
+    """(B,) the probability that an unmasked sample is valid in every component: the product
+    over components of `valid_mass`'s (K, B) I_k(s), leaving out the rows `nonempty` (K, B)
+    marks empty (a component with nothing allowed has nothing to be valid in). A MultiDiscrete
+    action is invalid if any component is, so this is what MR evaluation plays, with the
+    components' masks those of the state as stored (μRTS: of the rollout's chosen unit)."""
+    if mass.shape != nonempty.shape:
+        raise ValueError(
+            f"expected mass and nonempty of one shape, actual {mass.shape} and {nonempty.shape}"
+        )
+    return torch.where(nonempty.bool(), mass, torch.ones_like(mass)).prod(0)
+
+
 def _safe_log(p: Tensor) -> Tensor:
     """log(p) with log(0) = -inf and a finite (zero) gradient where p == 0.
 

@@ -42,7 +42,7 @@ from iamx.learn.checkpoint import (
 )
 from iamx.learn.checkpoint import set_rng_state as restore_rng_state
 from iamx.learn.config import TrainConfig, config_changes
-from iamx.learn.distributions import valid_mass
+from iamx.learn.distributions import joint_valid_mass, valid_mass
 from iamx.learn.gae import GAEResult, compute_gae
 from iamx.learn.losses import policy_loss, value_loss
 from iamx.learn.mlp import MLPActorCritic
@@ -578,9 +578,7 @@ class Trainer:
         shared = "shared" in self.optimizers
         stats: dict[str, float] = {}
         if b_mask is not None:  # before any step: the policy that collected the rollout
-            mass = self._valid_mass(b_obs, b_mask, mb)
-            if mass is not None:
-                stats["valid_mass"] = mass
+            stats.update(self._valid_mass(b_obs, b_mask, mb))
         clipfracs: list[float] = []
         for _epoch in range(cfg.update_epochs):
             perm = torch.as_tensor(np.random.permutation(B), device=self.device)
@@ -621,20 +619,45 @@ class Trainer:
             **stats,
         }
 
-    def _valid_mass(self, b_obs: torch.Tensor, b_mask: torch.Tensor, chunk: int) -> float | None:
-        """Mean over the batch and its non-empty component rows of I_k(s), the rollout
-        policy's unmasked probability of a valid entry (`distributions.valid_mass`).
+    def _valid_mass(
+        self, b_obs: torch.Tensor, b_mask: torch.Tensor, chunk: int
+    ) -> dict[str, float]:
+        """How much of the rollout policy's *unmasked* distribution lies on valid actions
+        (`distributions.valid_mass`, Theorem 1's I(s)), over the batch:
+
+        - ``valid_mass``: the mean of I_k(s) over the non-empty component rows;
+        - ``valid_mass_joint``: the mean over states of the product of their non-empty rows'
+          I_k(s): the probability that an unmasked action is valid in every component, which
+          is what MR evaluation plays (an action is invalid if any component is);
+        - ``valid_mass_c{k}`` (MultiDiscrete only): the mean of component k's I_k(s).
+
+        A mean over components can hide the one that fails: co-iam on 10x10 kept a mean of
+        0.84 while its unmasked source-unit choice was invalid in 200 of 200 MR steps.
         Forward passes only: no RNG is drawn, so training is unchanged by it."""
-        total, rows = 0.0, 0
         sizes = list(self.nvec)
+        sums, rows = torch.zeros(len(sizes), dtype=torch.float64), torch.zeros(len(sizes))
+        joint, states = 0.0, 0
         with torch.no_grad():
             for start in range(0, b_obs.shape[0], chunk):
                 mask = b_mask[start : start + chunk]
                 mass = valid_mass(self.model.logits(b_obs[start : start + chunk]), sizes, mask)
                 nonempty = torch.stack([m.any(-1) for m in torch.split(mask, sizes, -1)])
-                total += float(mass[nonempty].sum())
-                rows += int(nonempty.sum())
-        return total / rows if rows else None  # every row empty: nothing to say
+                sums += torch.where(nonempty, mass, 0).sum(-1).double().cpu()
+                rows += nonempty.sum(-1).cpu()
+                counted = nonempty.any(0)  # a state with every row empty has nothing to say
+                joint += float(joint_valid_mass(mass, nonempty)[counted].sum())
+                states += int(counted.sum())
+        if not states:
+            return {}
+        out = {
+            "valid_mass": float(sums.sum() / rows.sum()),
+            "valid_mass_joint": joint / states,
+        }
+        if len(sizes) > 1:
+            out |= {
+                f"valid_mass_c{k}": float(sums[k] / rows[k]) for k in range(len(sizes)) if rows[k]
+            }
+        return out
 
     def _step(self, group: str, loss: torch.Tensor) -> None:
         opt = self.optimizers[group]

@@ -140,7 +140,6 @@ class RunConfig:
     seed: int
     total_steps: int
     env: EnvInfo = None  # type: ignore[assignment]  # filled in by __post_init__
-    valid_mass: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.env is None:
@@ -569,8 +568,13 @@ class RunMetrics:
         evals: the latest `/eval` message of each kind (`latest_evals`); empty without any.
         env: the run's environment (`EnvInfo`).
         valid_mass: `/update` valid_mass of the first and the last update that logged it (the
-            unmasked policy's probability of a valid action); None for an unmasked variant or
-            a log from before it was logged.
+            unmasked policy's probability of a valid entry, averaged over the action's
+            components); None for an unmasked variant or a log from before it was logged.
+        valid_mass_joint: the same for `/update` valid_mass_joint (the probability that an
+            unmasked action is valid in every component, what MR plays); None for a log from
+            before it was logged.
+        valid_mass_components: (k, `valid_mass_c{k}`) of each component at the last update
+            that logged them (MultiDiscrete envs); () without them.
     """
 
     run_id: str
@@ -587,6 +591,8 @@ class RunMetrics:
     evals: tuple[EvalMetrics, ...] = ()
     env: EnvInfo = None  # type: ignore[assignment]  # filled in by __post_init__
     valid_mass: tuple[float, float] | None = None
+    valid_mass_joint: tuple[float, float] | None = None
+    valid_mass_components: tuple[tuple[int, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.env is None:
@@ -613,12 +619,14 @@ class RunMetrics:
             "episodes": {"train": self.train.episodes, "mr": self.mr.episodes if self.mr else 0},
             "train": self.train.to_json(),
             "mr": self.mr.to_json() if self.mr else None,
-            "valid_mass": (
-                dict(zip(("first", "last"), self.valid_mass, strict=True))
-                if self.valid_mass
-                else None
-            ),
+            "valid_mass": _first_last(self.valid_mass),
+            "valid_mass_joint": _first_last(self.valid_mass_joint),
+            "valid_mass_components": {str(k): v for k, v in self.valid_mass_components} or None,
         }
+
+
+def _first_last(pair: tuple[float, float] | None) -> dict[str, float] | None:
+    return dict(zip(("first", "last"), pair, strict=True)) if pair else None
 
 
 # Topics whose steps count towards "steps reached" (resume markers restate an old step).
@@ -670,6 +678,12 @@ def compute_metrics(log: RunLog, run_id: str, *, paper_compat: bool = False) -> 
         int(m.data["step"]) for m in log.messages if m.topic in _STEP_TOPICS and "step" in m.data
     ]
     mass = [u["valid_mass"] for u in log.updates if "valid_mass" in u]
+    joint = [u["valid_mass_joint"] for u in log.updates if "valid_mass_joint" in u]
+    last = next((u for u in reversed(log.updates) if "valid_mass_c0" in u), {})
+    prefix = "valid_mass_c"  # k from 0; a component empty in a whole batch is not logged
+    components = tuple(
+        sorted((int(k[len(prefix) :]), float(v)) for k, v in last.items() if k.startswith(prefix))
+    )
     return RunMetrics(
         run_id=run_id,
         algo=config.algo,
@@ -685,6 +699,8 @@ def compute_metrics(log: RunLog, run_id: str, *, paper_compat: bool = False) -> 
         evals=latest_evals(log.evals),
         env=env,
         valid_mass=(float(mass[0]), float(mass[-1])) if mass else None,
+        valid_mass_joint=(float(joint[0]), float(joint[-1])) if joint else None,
+        valid_mass_components=components,
     )
 
 
@@ -758,11 +774,22 @@ def summary_text(metrics: RunMetrics) -> str:
             thr = f"{e.solve_threshold:g}"
             t_solve += f"; {SOLVED_WINDOW}-episode mean >= {thr}: {mean100}"
         lines.append(f"    t_first {t_first}, t_solve {t_solve}")
-    if m.valid_mass:
-        first, last = m.valid_mass
+    if m.valid_mass_joint and m.valid_mass_components:  # MultiDiscrete: the mean can hide one
+        first, last = m.valid_mass_joint
+        worst = min(m.valid_mass_components, key=lambda kv: kv[1])[0]
         lines.append(
-            f"  valid mass (the unmasked policy's probability of a valid action): {first:.3f} "
-            f"at the first update, {last:.3f} at the last"
+            f"  valid mass (the unmasked policy's probability that its action is valid in every "
+            f"component, what MR plays): {first:.3g} at the first update, {last:.3g} at the "
+            f"last; per component at the last: "
+            + ", ".join(f"{k}: {v:.3g}" for k, v in m.valid_mass_components)
+            + f" (lowest: component {worst})"
+        )
+    elif m.valid_mass:
+        first, last = m.valid_mass_joint or m.valid_mass
+        averaged = " (averaged over its components)" if m.valid_mass_joint is None else ""
+        lines.append(
+            f"  valid mass (the unmasked policy's probability of a valid action{averaged}): "
+            f"{first:.3f} at the first update, {last:.3f} at the last"
         )
     if not m.evals:
         lines.append(

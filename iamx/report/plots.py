@@ -2,8 +2,8 @@
 
 Files (fixed names, so a report can link them): `returns.png` (training episode return vs global
 step), `mr_returns.png` (MR evaluation return vs step, masked variants), `approx_kl.png` (approx
-KL of each update vs step), `valid_mass.png` (the unmasked policy's probability of a valid
-action, `/update` valid_mass: masked variants, logs from 2026-12-16 on). One panel per map
+KL of each update vs step), `valid_mass.png` (the unmasked policy's probability that its
+whole action is valid, `/update` valid_mass_joint: masked variants, newer logs). One panel per map
 (environment: a μRTS map or any other env), one line per variant: the mean over seeds with
 ±1 standard deviation shading (sample std, ddof = 1, as in Table 2; no shading for one seed).
 
@@ -87,7 +87,9 @@ class RunCurves:
             reference's curve had it; see `metrics.collide_mr_into_train`).
         mr: MR evaluation episode returns (empty for unmasked variants).
         approx_kl: `/update` approx_kl.
-        valid_mass: `/update` valid_mass (empty for unmasked variants and older logs).
+        valid_mass: `/update` valid_mass_joint, the unmasked policy's probability that its
+            whole action is valid (empty for unmasked variants and older logs; see
+            `_joint_valid_mass`).
         greedy_mr: (checkpoint step, mean return) of the run's latest greedy mask-removed
             `/eval`; None without one.
     """
@@ -122,9 +124,24 @@ def run_curves(log: RunLog, config: RunConfig, *, paper_compat: bool = False) ->
         train=Series.of(train, "r_episode"),
         mr=Series.of(log.mr_episodes, "r_episode"),
         approx_kl=Series.of(log.updates, "approx_kl"),
-        valid_mass=Series.of([u for u in log.updates if "valid_mass" in u], "valid_mass"),
+        valid_mass=_joint_valid_mass(log),
         greedy_mr=greedy,
     )
+
+
+def _joint_valid_mass(log: RunLog) -> Series:
+    """`/update` valid_mass_joint: the unmasked policy's probability that its whole action is
+    valid. A log from before it was logged has only valid_mass, the mean over components,
+    which is the same number for a one-component (Discrete) action and is plotted for one;
+    for a MultiDiscrete action it can hide the failing component, so such a log has no curve."""
+    joint = [u for u in log.updates if "valid_mass_joint" in u]
+    if joint:
+        return Series.of(joint, "valid_mass_joint")
+    nvec = next(
+        (m.data.get("env", {}).get("nvec") for m in log.messages if m.topic == "/run/config"), None
+    )
+    one = nvec is not None and len(nvec) == 1
+    return Series.of([u for u in log.updates if one and "valid_mass" in u], "valid_mass")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -277,7 +294,7 @@ def write_plots(runs: Sequence[RunCurves], plots_dir: str | os.PathLike[str]) ->
             "valid_mass",
             VALID_MASS_PNG,
             "valid mass I(s)",
-            "Unmasked policy's probability of a valid action, per update (mean ± 1 std)",
+            "Unmasked policy's probability that its action is valid, per update (mean ± 1 std)",
             1,
         ),
     ]

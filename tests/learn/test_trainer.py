@@ -49,9 +49,13 @@ def test_every_variant_trains_on_every_map(tmp_path, algo, map_name):
     assert (run / "checkpoints" / "final.pt").exists()
     (update,) = messages(run, "/update")
     # only a variant that collects masks can say how much of π lies on valid actions
-    assert ("valid_mass" in update) == masked
+    assert ("valid_mass" in update) == ("valid_mass_joint" in update) == masked
     if masked:
         assert 0 < update["valid_mass"] < 1
+        components = [v for k, v in update.items() if k.startswith("valid_mass_c")]
+        assert 2 <= len(components) <= 8  # those of μRTS's 8 not empty in the whole batch
+        # every component valid is no likelier than the likeliest one being valid
+        assert 0 < update["valid_mass_joint"] <= max(components)
 
 
 class Spy(Trainer):

@@ -120,6 +120,19 @@ def test_valid_mass_by_hand_and_zero_on_an_empty_row():
         valid_mass(LOGITS, NVEC, MASK[:, :4])
 
 
+def test_joint_valid_mass_multiplies_the_non_empty_rows():
+    from iamx.learn.distributions import joint_valid_mass
+
+    mass = valid_mass(LOGITS, NVEC, MASK)
+    nonempty = torch.ones_like(mass, dtype=torch.bool)
+    expected = [VALID_MASS[0][0] * VALID_MASS[1][0], VALID_MASS[0][1] * VALID_MASS[1][1]]
+    torch.testing.assert_close(joint_valid_mass(mass, nonempty), t(expected), rtol=1e-12, atol=0)
+    nonempty[1, 1] = False  # component 1 of row 1 allows nothing: it leaves the product
+    torch.testing.assert_close(joint_valid_mass(mass, nonempty)[1], t(VALID_MASS[0][1]))
+    with pytest.raises(ValueError, match="one shape"):
+        joint_valid_mass(mass, nonempty[:1])
+
+
 @pytest.mark.parametrize("form", FORMS)
 def test_off_piam_ratio_starts_each_update_at_the_valid_mass(form):
     """Before the first step of an update the numerator is π_old(a), the stored denominator

@@ -13,7 +13,7 @@ from iamx.report import ReportError, build_report, load_runs
 from iamx.report.metrics import compute_metrics, run_config, summary_text
 from iamx.report.plots import run_curves
 from iamx.runlog import Channel, read_run_log
-from tests.report.conftest import series_messages, write_run
+from tests.report.conftest import TAXI_ENV, series_messages, write_run
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -108,11 +108,14 @@ def test_plots_are_written_and_linked_relative(results_dir, tmp_path):
 
 def test_valid_mass_figure_from_the_updates_that_log_it(results_dir, tmp_path):
     """Logs from before valid_mass was logged (all of the fixture's updates but the masked run's)
-    get no such curve; a masked run's valid_mass per update is plotted and read back in order."""
+    get no such curve; a masked run's joint valid mass per update is plotted and read back in
+    order, and the summary names its weakest component."""
     messages = series_messages([0, 5, 40, 41], [[1.0]] * 4)
     for channel, data in messages:
         if channel is Channel.UPDATE:
-            data["valid_mass"] = 0.5 + 0.1 * data["update"]
+            data["valid_mass"] = 0.9  # a steady mean over components ...
+            data["valid_mass_joint"] = 0.5 + 0.1 * data["update"]  # ... is not what MR plays
+            data |= {"valid_mass_c0": 0.2 * data["update"], "valid_mass_c2": 0.99}
     path, _ = write_run(
         results_dir, "off-piam__4x4__s1", messages, algo="off-piam", map_name="4x4", seed=1,
         total_steps=1000,
@@ -126,9 +129,31 @@ def test_valid_mass_figure_from_the_updates_that_log_it(results_dir, tmp_path):
     curves = run_curves(log, run_config(log))
     np.testing.assert_allclose(curves.valid_mass.values, [0.6, 0.7, 0.8, 0.9])
     metrics = compute_metrics(log, "off-piam__4x4__s1")
-    assert metrics.valid_mass == pytest.approx((0.6, 0.9))
-    assert "0.600 at the first update, 0.900 at the last" in summary_text(metrics)
-    assert metrics.to_json()["valid_mass"] == pytest.approx({"first": 0.6, "last": 0.9})
+    assert metrics.valid_mass == pytest.approx((0.9, 0.9))
+    assert metrics.valid_mass_joint == pytest.approx((0.6, 0.9))
+    assert dict(metrics.valid_mass_components) == pytest.approx({0: 0.8, 2: 0.99})
+    text = summary_text(metrics)
+    assert "valid in every component" in text and "0.6 at the first update, 0.9 at the last" in text
+    assert "0: 0.8, 2: 0.99 (lowest: component 0)" in text
+    data = metrics.to_json()
+    assert data["valid_mass_joint"] == pytest.approx({"first": 0.6, "last": 0.9})
+    assert data["valid_mass_components"] == pytest.approx({"0": 0.8, "2": 0.99})
+
+
+def test_a_discrete_envs_older_valid_mass_is_its_joint_a_multidiscretes_is_not(results_dir):
+    """Before valid_mass_joint, logs had only the mean over components: for a one-component
+    action the same number (plotted), for a MultiDiscrete one not (no curve, not a wrong one)."""
+    for nvec, plotted in (([6], [0.6, 0.7]), ([100, 6, 4], [])):
+        messages = series_messages([0, 5], [[1.0]] * 2, fmt="gymnasium")
+        for channel, data in messages:
+            if channel is Channel.UPDATE:
+                data["valid_mass"] = 0.5 + 0.1 * data["update"]
+        path, _ = write_run(
+            results_dir, f"off-piam__x{len(nvec)}__s1", messages, algo="off-piam",
+            map_name="x", seed=1, total_steps=1000, env={**TAXI_ENV, "nvec": nvec},
+        )  # fmt: skip
+        log = read_run_log(path)
+        np.testing.assert_allclose(run_curves(log, run_config(log)).valid_mass.values, plotted)
 
 
 def test_plots_default_next_to_the_markdown_and_no_mr_figure_without_mr(results_dir, tmp_path):

@@ -78,8 +78,11 @@ def test_to_json_shape(log):
         "env",
         "complete",
         "valid_mass",
+        "valid_mass_joint",
+        "valid_mass_components",
     }
     assert data["valid_mass"] is None  # this log's updates predate it
+    assert data["valid_mass_joint"] is None and data["valid_mass_components"] is None
     assert set(data["train"]) == {
         "t_solve_mean100",
         "r_episode",
