@@ -631,8 +631,9 @@ class Trainer:
           is what MR evaluation plays (an action is invalid if any component is);
         - ``valid_mass_c{k}`` (MultiDiscrete only): the mean of component k's I_k(s).
 
-        A mean over components can hide the one that fails: co-iam on 10x10 kept a mean of
-        0.84 while its unmasked source-unit choice was invalid in 200 of 200 MR steps.
+        A mean over components can hide the one that fails: co-iam on 10x10 logs a mean of
+        0.84 and a joint of 0.32. (All are over the rollout's states; MR plays the states its
+        unmasked actions reach, where co-iam's unit choice was invalid in 200 of 200 steps.)
         Forward passes only: no RNG is drawn, so training is unchanged by it."""
         sizes = list(self.nvec)
         sums, rows = torch.zeros(len(sizes), dtype=torch.float64), torch.zeros(len(sizes))
