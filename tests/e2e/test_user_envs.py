@@ -93,7 +93,9 @@ def test_the_readmes_own_environment_runs_from_outside_the_project(tmp_path):
     (code,) = [b for b in _readme_blocks("python") if b.startswith("# mygame.py")]
     (tmp_path / "mygame.py").write_text(code)
     (grid,) = [b for b in _readme_blocks("toml") if "mygame:" in b]
-    (tmp_path / "mine.toml").write_text(grid + "total_steps = 2048\n")
+    assert "seeds = [1, 2]" in grid
+    # the README's grid, on one seed and one update per run to keep the suite short
+    (tmp_path / "mine.toml").write_text(grid.replace("[1, 2]", "[2]") + "total_steps = 2048\n")
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
 
     def iamx(*args: str) -> str:
@@ -117,5 +119,5 @@ def test_the_readmes_own_environment_runs_from_outside_the_project(tmp_path):
     done = sorted(
         p.name for p in (tmp_path / "results/mine").iterdir() if (p / "done.json").exists()
     )
-    assert len(done) == 12 and "off-piam__mygame_MethodGame-v0__s2" in done
+    assert len(done) == 6 and "off-piam__mygame_MethodGame-v0__s2" in done
     assert "mygame_Game-v0" in iamx("report", "results/mine")
