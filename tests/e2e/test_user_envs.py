@@ -80,6 +80,11 @@ def test_sweep_over_users_envs_in_every_convention(tmp_path):
     assert "tests.envs.userenvs_MultiDiscreteMaskEnv-v0" in report.stdout
 
 
+def _env_record(run: Path) -> dict:
+    log = read_run_log(run / "run.mcap")
+    return next(m.data["env"] for m in log.messages if m.topic == "/run/config")
+
+
 def _readme_blocks(lang: str) -> list[str]:
     text = (ROOT / "README.md").read_text()
     section = text[text.index("## Your own environment") :]
@@ -93,9 +98,13 @@ def test_the_readmes_own_environment_runs_from_outside_the_project(tmp_path):
     (code,) = [b for b in _readme_blocks("python") if b.startswith("# mygame.py")]
     (tmp_path / "mygame.py").write_text(code)
     (grid,) = [b for b in _readme_blocks("toml") if "mygame:" in b]
-    assert "seeds = [1, 2]" in grid
-    # the README's grid, on one seed and one update per run to keep the suite short
-    (tmp_path / "mine.toml").write_text(grid.replace("[1, 2]", "[2]") + "total_steps = 2048\n")
+    variants = 'algorithms = ["on-piam", "off-piam", "penalty-0.1"]'
+    assert "seeds = [1, 2]" in grid and variants in grid
+    # the README's grid with two variants, one seed and one update a run: a short suite
+    grid = grid.replace("[1, 2]", "[2]").replace(
+        variants, 'algorithms = ["off-piam", "penalty-0.1"]'
+    )
+    (tmp_path / "mine.toml").write_text(grid + "total_steps = 2048\n")
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
 
     def iamx(*args: str) -> str:
@@ -114,10 +123,21 @@ def test_the_readmes_own_environment_runs_from_outside_the_project(tmp_path):
             if "--steps" in words:  # the README's 50k steps, shortened for the suite
                 words[words.index("--steps") + 1] = "2048"
             iamx(*words[1:])
-    assert (tmp_path / "runs/game/policy.pt").exists()
+    assert (tmp_path / "runs/game/policy.pt").exists() and (
+        tmp_path / "runs/pair/policy.pt"
+    ).exists()
+    pair = _env_record(tmp_path / "runs/pair")
+    assert pair["nvec"] == [4, 4] and pair["mask_source"] == "method"
     iamx("sweep", "mine.toml", "--jobs", "2")
     done = sorted(
         p.name for p in (tmp_path / "results/mine").iterdir() if (p / "done.json").exists()
     )
-    assert len(done) == 6 and "off-piam__mygame_MethodGame-v0__s2" in done
+    assert len(done) == 8 and "off-piam__mygame_MethodGame-v0__s2" in done
+    envs = [_env_record(tmp_path / "results/mine" / run) for run in done]
+    assert {e["name"]: e["mask_source"] for e in envs} == {
+        "mygame_Game-v0": "info",
+        "mygame_DictGame-v0": "obs",
+        "mygame_PairGame-v0": "method",
+        "mygame_MethodGame-v0": "method",
+    }
     assert "mygame_Game-v0" in iamx("report", "results/mine")
