@@ -779,8 +779,8 @@ def summary_text(metrics: RunMetrics) -> str:
         worst = min(m.valid_mass_components, key=lambda kv: kv[1])[0]
         lines.append(
             f"  valid mass (the unmasked policy's probability that its action is valid in every "
-            f"component, what MR plays): {first:.3g} at the first update, {last:.3g} at the "
-            f"last; per component at the last: "
+            f"component, what MR plays): {first:.3g} at the first update that logged it, "
+            f"{last:.3g} at the last; per component at the last: "
             + ", ".join(f"{k}: {v:.3g}" for k, v in m.valid_mass_components)
             + f" (lowest: component {worst})"
         )
@@ -789,7 +789,7 @@ def summary_text(metrics: RunMetrics) -> str:
         averaged = " (averaged over its components)" if m.valid_mass_joint is None else ""
         lines.append(
             f"  valid mass (the unmasked policy's probability of a valid action{averaged}): "
-            f"{first:.3f} at the first update, {last:.3f} at the last"
+            f"{first:.3f} at the first update that logged it, {last:.3f} at the last"
         )
     if not m.evals:
         lines.append(

@@ -133,7 +133,10 @@ def test_valid_mass_figure_from_the_updates_that_log_it(results_dir, tmp_path):
     assert metrics.valid_mass_joint == pytest.approx((0.6, 0.9))
     assert dict(metrics.valid_mass_components) == pytest.approx({0: 0.8, 2: 0.99})
     text = summary_text(metrics)
-    assert "valid in every component" in text and "0.6 at the first update, 0.9 at the last" in text
+    assert (
+        "valid in every component" in text
+        and "0.6 at the first update that logged it, 0.9 at the last" in text
+    )
     assert "0: 0.8, 2: 0.99 (lowest: component 0)" in text
     data = metrics.to_json()
     assert data["valid_mass_joint"] == pytest.approx({"first": 0.6, "last": 0.9})
