@@ -160,6 +160,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from iamx.runner.grid import run_id
 
     overrides = _parse_overrides(args.set)
+    if "preset" in overrides:  # --set preset=X is --preset X
+        named = str(overrides.pop("preset"))
+        if args.preset is not None and args.preset != named:
+            raise ValueError(f"--preset {args.preset} and --set preset={named}: give one")
+        args.preset = named
     if args.map is not None and args.env is not None and args.map != args.env:
         raise ValueError(f"--map {args.map} and --env {args.env}: give one (--map is --env)")
     if args.env is not None:

@@ -144,3 +144,8 @@ def test_train_defaults_to_the_envs_preset_and_the_sweeps_run_id(tmp_path, monke
     assert "preset" not in capsys.readouterr().err
     written = json.loads((tmp_path / "runs/on-piam__4x4__s1/config.json").read_text())
     assert written["preset"] == "paper"
+    # --set preset=X is --preset X; the two disagreeing is one line and exit 2
+    assert main([*four[:-1], "--set", "preset=fast", "--out", "f", "--quiet"]) == 0
+    assert json.loads((tmp_path / "f/config.json").read_text())["preset"] == "fast"
+    assert main([*four, "--preset", "paper", "--set", "preset=fast", "--out", "g"]) == 2
+    assert "give one" in capsys.readouterr().err and not (tmp_path / "g").exists()
