@@ -86,6 +86,8 @@ class EnvInfo:
             not recorded.
         recorded: False for a log written before the environment axis, whose env is assumed:
             μRTS with the study's thresholds, named by the config's map.
+        action_components: how many components the env's action has (the length of its
+            recorded nvec: 1 for a Discrete action); None if not recorded.
     """
 
     name: str
@@ -95,6 +97,9 @@ class EnvInfo:
     invalid_names: tuple[str, ...] = MICRORTS_COUNTS
     source: str | None = None
     recorded: bool = True
+    action_components: int | None = field(
+        default=None, compare=False
+    )  # describes the env; equality is which env
 
     @property
     def is_microrts(self) -> bool:
@@ -192,6 +197,7 @@ def env_info(env: Any, map_name: str) -> EnvInfo:
         first_threshold=thresholds["first_threshold"],
         invalid_names=tuple(names),
         source=source,
+        action_components=len(nvec) if isinstance(nvec := env.get("nvec"), list) else None,
     )
 
 

@@ -35,7 +35,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from iamx.report.files import write_atomic
-from iamx.report.metrics import MASKED_ALGOS, RunConfig, collide_mr_into_train, latest_evals
+from iamx.report.metrics import (
+    MASKED_ALGOS,
+    EnvInfo,
+    RunConfig,
+    collide_mr_into_train,
+    latest_evals,
+)
 from iamx.report.table import STD_DDOF, algo_sort_key, map_sort_key
 from iamx.runlog import RunLog
 
@@ -124,12 +130,12 @@ def run_curves(log: RunLog, config: RunConfig, *, paper_compat: bool = False) ->
         train=Series.of(train, "r_episode"),
         mr=Series.of(log.mr_episodes, "r_episode"),
         approx_kl=Series.of(log.updates, "approx_kl"),
-        valid_mass=_joint_valid_mass(log),
+        valid_mass=_joint_valid_mass(log, config.env),
         greedy_mr=greedy,
     )
 
 
-def _joint_valid_mass(log: RunLog) -> Series:
+def _joint_valid_mass(log: RunLog, env: EnvInfo) -> Series:
     """`/update` valid_mass_joint: the unmasked policy's probability that its whole action is
     valid. A log from before it was logged has only valid_mass, the mean over components,
     which is the same number for a one-component (Discrete) action and is plotted for one;
@@ -137,10 +143,7 @@ def _joint_valid_mass(log: RunLog) -> Series:
     joint = [u for u in log.updates if "valid_mass_joint" in u]
     if joint:
         return Series.of(joint, "valid_mass_joint")
-    nvec = next(
-        (m.data.get("env", {}).get("nvec") for m in log.messages if m.topic == "/run/config"), None
-    )
-    one = nvec is not None and len(nvec) == 1
+    one = env.action_components == 1
     return Series.of([u for u in log.updates if one and "valid_mass" in u], "valid_mass")
 
 

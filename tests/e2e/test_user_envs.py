@@ -31,7 +31,7 @@ def test_train_eval_summary_on_a_users_env(tmp_path, capsys, convention, algo):
     args = ["train", "--env", ENVS[convention], "--algo", algo, "--seed", "3", "--steps", "256"]
     assert main([*args, *TINY, "--out", str(run)]) == 0
     log = read_run_log(run / "run.mcap")
-    env = next(m.data["env"] for m in log.messages if m.topic == "/run/config")
+    env = _env_record(run)
     assert env["mask_source"] == ("method" if convention == "multidiscrete" else convention)
     episodes = log.train_episodes
     assert episodes and all(set(ep) >= {"r_episode", "length", "a_invalid"} for ep in episodes)
