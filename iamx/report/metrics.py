@@ -97,9 +97,8 @@ class EnvInfo:
     invalid_names: tuple[str, ...] = MICRORTS_COUNTS
     source: str | None = None
     recorded: bool = True
-    action_components: int | None = field(
-        default=None, compare=False
-    )  # describes the env; equality is which env
+    # describes the env rather than naming it: two EnvInfo are equal when they name one env
+    action_components: int | None = field(default=None, compare=False)
 
     @property
     def is_microrts(self) -> bool:
