@@ -23,6 +23,7 @@ solve threshold.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import urllib.parse
@@ -395,6 +396,79 @@ _FIGURE_TITLES = {
 }
 
 
+@dataclass(frozen=True)
+class GridProgress:
+    """How far a results folder's grid has got, from the sweep's `manifest.json` (whose `runs`
+    name every run of the grid) and the logs read: "finished" is a run whose log is complete
+    (a sweep writes the footer when training ends), "partial" one still training or cut off,
+    "missing" one without a readable log here (not started, or not committed)."""
+
+    label: str
+    grid: str
+    planned: tuple[str, ...]
+    finished: tuple[str, ...]
+    partial: tuple[str, ...]
+
+    @property
+    def missing(self) -> tuple[str, ...]:
+        here = set(self.finished) | set(self.partial)
+        return tuple(r for r in self.planned if r not in here)
+
+
+MANIFEST_NAME = "manifest.json"
+"""Written by `iamx sweep` (iamx.runner.manifest); read here as plain JSON, so that the report
+imports no runner code."""
+
+
+def grid_progress(loaded: LoadResult, on_warning: Warn | None = None) -> list[GridProgress]:
+    """`GridProgress` of each folder of `loaded` that holds a sweep manifest, in folder order.
+    A manifest that cannot be read is warned about and left out; the runs are still reported."""
+    out = []
+    for label, root in loaded.folders:
+        path = root / MANIFEST_NAME
+        if not path.is_file():
+            continue
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            planned = tuple(data["runs"])
+            grid = str(data.get("grid", label))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            if on_warning is not None:
+                shown = os.fspath(path)
+                on_warning(f"{label}: cannot read {shown!r} ({exc}); its grid progress is left out")
+            continue
+        runs = {r.run_id: r for r in loaded.runs if r.source == label}
+        done = tuple(r for r in planned if r in runs and runs[r].metrics.complete)
+        partial = tuple(r for r in planned if r in runs and not runs[r].metrics.complete)
+        out.append(GridProgress(label, grid, planned, done, partial))
+    return out
+
+
+_LISTED = 10  # run ids named per folder: a grid not yet started should not fill the page
+
+
+def grid_progress_markdown(progress: Sequence[GridProgress]) -> str:
+    """The "Grid progress" section's table: one row per folder with a manifest."""
+    lines = [
+        "How much of each folder's grid is in: its sweep's `manifest.json` names every run of "
+        "the grid; finished runs have a complete log, partial ones a log without its end "
+        "(still training, or cut off), missing ones none here (not started, or not committed).",
+        "",
+        "| folder | grid | finished | partial | missing | not finished |",
+        "|---|---|---:|---:|---:|---|",
+    ]
+    for p in progress:
+        left = [*p.partial, *p.missing]
+        shown = ", ".join(left[:_LISTED]) or "–"
+        if len(left) > _LISTED:
+            shown += f" and {len(left) - _LISTED} more"
+        lines.append(
+            f"| `{p.label}` | {p.grid} | {len(p.finished)} of {len(p.planned)} | "
+            f"{len(p.partial)} | {len(p.missing)} | {shown} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def _folders_line(loaded: LoadResult) -> str:
     counts = {label: 0 for label, _ in loaded.folders}
     for run in loaded.runs:
@@ -410,8 +484,10 @@ def report_markdown(
     paper_compat: bool = False,
     timestamp: str | None = None,
     normalize: str | None = None,
+    progress: Sequence[GridProgress] | None = None,
 ) -> str:
-    """The markdown report of `loaded`: Table 2, IQM per environment (and with `normalize`
+    """The markdown report of `loaded`: grid progress (`progress`, by default `grid_progress`
+    of `loaded`, silently), Table 2, IQM per environment (and with `normalize`
     "threshold", IQM over environments of normalized returns), figures, runs, skipped runs.
 
     Over several results folders Table 2 takes its by-map layout and the run list a column
@@ -444,6 +520,10 @@ def report_markdown(
         f"Mode: {mode}. IQM: {iqm}.",
         "",
     ]
+    if progress is None:
+        progress = grid_progress(loaded)
+    if progress:
+        lines += ["## Grid progress", "", grid_progress_markdown(progress)]
     if metrics:
         lines += ["## Table 2", "", table2_markdown(metrics, by_map=sources is not None)]
         lines += ["## IQM per environment", "", iqm_markdown(metrics, normalize=normalize)]
@@ -528,6 +608,7 @@ def build_report(
             paper_compat=paper_compat,
             timestamp=timestamp,
             normalize=normalize,
+            progress=grid_progress(loaded, on_warning),
         )
     if out is not None:
         write_text_atomic(out, text)

@@ -1,6 +1,7 @@
 """One report over several results folders: one Table 2 by map, per-map IQM, one CSV, errors."""
 
 import csv
+import json
 import io
 
 import pytest
@@ -196,3 +197,57 @@ def test_folder_labels_and_output_checks(tmp_path):
         check_output_dir(tmp_path / "file", "--plots")
     assert check_output_dir(tmp_path / "new" / "figs") == tmp_path / "new" / "figs"
     assert not (tmp_path / "new").exists()  # checking creates nothing
+
+
+def write_manifest(root, grid, run_ids):
+    runs = {r: {"state": "pending", "attempts": 0} for r in run_ids}
+    (root / "manifest.json").write_text(
+        json.dumps({"format": "iamx-manifest-v1", "grid": grid, "runs": runs})
+    )
+
+
+def test_grid_progress_counts_each_folders_grid_from_its_manifest(two_maps):
+    small, large = two_maps
+    write_manifest(small, "paper-4x4", [f"on-piam__4x4__s{s}" for s in (1, 2, 3)])
+    planned = [f"{a}__10x10__s{s}" for s in (1, 2) for a in ("on-piam", "off-piam", "co-iam")]
+    write_manifest(large, "paper-10x10", planned)
+    path = large / "on-piam__10x10__s2" / "run.mcap"
+    path.write_bytes(path.read_bytes()[:-200])  # still training: no footer yet
+    md = build_report(list(two_maps), on_warning=None)
+    rows = section(md, "Grid progress").splitlines()
+    # penalty-0.1 4x4 s1 is here but not in the manifest: it is reported, not counted.
+    assert "| `paper-4x4` | paper-4x4 | 2 of 3 | 0 | 1 | on-piam__4x4__s3 |" in rows
+    assert (
+        "| `paper 10x10` | paper-10x10 | 2 of 6 | 1 | 3 | on-piam__10x10__s2, co-iam__10x10__s1, "
+        "off-piam__10x10__s2, co-iam__10x10__s2 |" in rows
+    )
+    assert md.index("## Grid progress") < md.index("## Table 2")
+
+
+def test_grid_progress_is_left_out_without_a_manifest_and_warned_for_a_bad_one(two_maps):
+    small, large = two_maps
+    assert "## Grid progress" not in build_report(list(two_maps), on_warning=None)
+    write_manifest(large, "paper-10x10", ["on-piam__10x10__s1"])
+    (small / "manifest.json").write_text("{not json")
+    warnings = []
+    md = build_report(list(two_maps), on_warning=warnings.append)
+    assert [w for w in warnings if "manifest.json" in w] == [
+        f"paper-4x4: cannot read {str(small / 'manifest.json')!r} (Expecting property name "
+        "enclosed in double quotes: line 1 column 2 (char 1)); its grid progress is left out"
+    ]
+    assert "| `paper 10x10` | paper-10x10 | 1 of 1 | 0 | 0 | – |" in section(md, "Grid progress")
+    assert "`paper-4x4` |" not in section(md, "Grid progress")
+    assert "6 runs (0 partial)" in md  # the runs are all still read
+
+
+def test_grid_progress_names_ten_runs_at_most(tmp_path):
+    root = tmp_path / "paper-24x24"
+    run(root, "on-piam", "24x24", 1, [1.0] * 4)
+    write_manifest(root, "paper-24x24", [f"on-piam__24x24__s{s}" for s in range(1, 14)])
+    md = build_report(root, on_warning=None)
+    row = next(r for r in section(md, "Grid progress").splitlines() if "paper-24x24" in r)
+    assert row.endswith(
+        "| 1 of 13 | 0 | 12 | "
+        + ", ".join(f"on-piam__24x24__s{s}" for s in range(2, 12))
+        + " and 2 more |"
+    )
