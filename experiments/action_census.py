@@ -1,0 +1,137 @@
+"""What does a trained μRTS policy do, step by step? Plays a run's policy and counts its orders.
+
+A return of 0 with almost no invalid actions (penalty-0.1 on 10x10) says what a policy avoids,
+not what it does. This script plays a run's policy (by default with its mask removed, as MR
+does; `--masked` as in training) and sorts every order by what its source cell holds (empty, a
+Resource, an enemy, an own unit that is busy, an own idle unit by type) and, for an own idle
+unit, by action type and whether the engine accepts it: the type and its parameters legal for
+that unit (`MiningVecEnv.unit_action_masks`, the "full" mask of SPEC A.8). An order the engine
+does not accept becomes a NONE and is counted in none of a_null, a_busy, a_owner (SPEC A.6).
+
+The reward is paid exactly for accepted HARVEST and RETURN orders (SPEC A.6), so the script
+checks its own sorting: the reward it was paid must equal the accepted harvests and returns it
+counted, or it stops with an error.
+
+    python experiments/action_census.py results/paper-10x10/penalty-0.1__10x10__s1 [--masked]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from iamx.learn.ppo import load_policy
+
+TYPES = ("NONE", "MOVE", "HARVEST", "RETURN", "PRODUCE", "ATTACK")
+UNITS = ("empty", "Resource", "Base", "Barracks", "Worker", "Light", "Heavy", "Ranged")
+# Offsets in a unit_action_masks row: [6 types | 4 move | 4 harvest | 4 return | 4 produce dir |
+# 7 produce type | H*W attack]; the action's components 2-7 are those parameters in that order.
+_PARAMS = {1: ((2, 6),), 2: ((3, 10),), 3: ((4, 14),), 4: ((5, 18), (6, 22)), 5: ((7, 29),)}
+
+
+def accepted(row: np.ndarray, action: np.ndarray) -> bool:
+    """Whether an own idle unit's order is legal: its type, and each parameter that type reads."""
+    kind = int(action[1])
+    return bool(row[kind]) and all(row[base + action[c]] for c, base in _PARAMS.get(kind, ()))
+
+
+@dataclass(frozen=True)
+class Census:
+    run_dir: str
+    steps: int
+    games: int
+    masked: bool
+    deterministic: bool
+    source: Counter[str]  # picks by what the source cell holds
+    orders: Counter[tuple[str, bool]]  # own idle units' orders by (type, accepted)
+    reward: int  # paid over all games
+    invalid: tuple[int, int, int]  # a_null, a_busy, a_owner over all games
+
+
+def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic: bool) -> Census:
+    """Play `games` games of `steps` steps of the run's policy and sort its orders."""
+    trainer = load_policy(run_dir)
+    if trainer.desc.kind != "microrts":
+        raise SystemExit(f"{run_dir}: a μRTS run is needed (this one is {trainer.desc.kind})")
+    env = trainer.make_env(games, seed=0)
+    obs, _ = env.reset()
+    source: Counter[str] = Counter()
+    orders: Counter[tuple[str, bool]] = Counter()
+    paid = accepted_rewarded = 0
+    invalid = np.zeros(3, np.int64)
+    for _ in range(steps):
+        raw = env.raw_observation().reshape(games, 5, -1)  # planes hp, res, owner+1, type+1, act
+        unit = env.unit_action_masks()
+        actions = trainer.act(env, obs, mask_removed=not masked, deterministic=deterministic)
+        for g, a in enumerate(actions.cpu().numpy()):
+            cell = int(a[0])
+            owner, kind = raw[g, 2, cell], raw[g, 3, cell]
+            if kind == 0 or kind == 1 or owner == 2:
+                source[UNITS[kind] if owner != 2 else "enemy unit"] += 1
+            elif not unit[g, cell].any():
+                source["own unit, busy"] += 1
+            else:
+                source[f"own {UNITS[kind]}, idle"] += 1
+                ok = accepted(unit[g, cell], a)
+                orders[(TYPES[int(a[1])], ok)] += 1
+                accepted_rewarded += ok and int(a[1]) in (2, 3)
+        obs, reward, _, info = trainer._step_env(env, actions)
+        paid += int(np.asarray(reward).sum())
+        invalid += np.asarray(info["invalid"]).sum(axis=0)
+    if paid != accepted_rewarded:
+        raise SystemExit(
+            f"reward paid {paid} != accepted harvests + returns {accepted_rewarded}: the "
+            "census's legality test disagrees with the engine"
+        )
+    null, busy, owner = (int(x) for x in invalid)
+    return Census(
+        run_dir, steps, games, masked, deterministic, source, orders, paid, (null, busy, owner)
+    )
+
+
+def format_census(c: Census) -> str:
+    total = c.steps * c.games
+    how = "masked, as in training" if c.masked else "mask removed, as in MR"
+    pick = "greedy" if c.deterministic else "sampled"
+    lines = [f"{c.run_dir}: {c.steps} steps x {c.games} games, {how}, {pick}"]
+    lines.append("  source cell            share")
+    for name, n in c.source.most_common():
+        lines.append(f"  {name:20s} {100 * n / total:6.1f} %")
+    idle = sum(c.orders.values())
+    if idle:
+        lines.append("  own idle unit's order  share  accepted")
+        for kind in TYPES:
+            n_ok, n_no = c.orders[(kind, True)], c.orders[(kind, False)]
+            if n_ok + n_no:
+                share = 100 * (n_ok + n_no) / idle
+                lines.append(f"  {kind:20s} {share:6.1f} %  {100 * n_ok / (n_ok + n_no):6.1f} %")
+    scale = 200 / (c.steps * c.games)
+    lines.append(
+        f"  per 200 steps: reward {c.reward * scale:.1f}; a_null, a_busy, a_owner "
+        + ", ".join(f"{x * scale:.1f}" for x in c.invalid)
+    )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", help="run directories of μRTS runs")
+    parser.add_argument("--steps", type=int, default=200, help="steps per game (default 200)")
+    parser.add_argument("--games", type=int, default=8, help="games at once (default 8)")
+    parser.add_argument("--masked", action="store_true", help="play masked, as in training")
+    parser.add_argument("--deterministic", action="store_true", help="each component's mode")
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    for run in args.runs:
+        found = census(
+            run, args.steps, args.games, masked=args.masked, deterministic=args.deterministic
+        )
+        print(format_census(found))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""experiments/action_census.py on committed runs: its sorting of orders agrees with the engine."""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+RUNS = ROOT / "results" / "paper-10x10"
+
+
+def _census():
+    spec = importlib.util.spec_from_file_location(
+        "action_census", ROOT / "experiments" / "action_census.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+census = _census()
+
+
+def test_accepted_reads_the_parameter_of_the_chosen_type_only():
+    row = [0] * (29 + 4)
+    row[2] = 1  # HARVEST is a legal type
+    row[10 + 1] = 1  # harvesting to the right is legal
+    harvest = [0, 2, 3, 1, 0, 0, 0, 0]  # move dir 3 is ignored: HARVEST reads harvest dir only
+    assert census.accepted(row, harvest)
+    assert not census.accepted(row, [0, 2, 0, 2, 0, 0, 0, 0])  # harvest dir 2: illegal
+    assert not census.accepted(row, [0, 1, 1, 1, 0, 0, 0, 0])  # MOVE: not a legal type
+    row[4], row[18], row[22 + 3] = 1, 1, 1  # PRODUCE up a Worker
+    assert census.accepted(row, [0, 4, 0, 0, 0, 0, 3, 0])
+    assert not census.accepted(row, [0, 4, 0, 0, 0, 0, 4, 0])  # a Light: the type is illegal
+
+
+@pytest.mark.parametrize("run", ["off-piam__10x10__s1", "penalty-0.1__10x10__s1"])
+def test_census_of_a_committed_run_agrees_with_the_engine(run):
+    torch.manual_seed(0)
+    # census() stops with SystemExit if the reward paid differs from the accepted harvests and
+    # returns it counted: returning at all is its agreement with the engine.
+    c = census.census(str(RUNS / run), 50, 2, masked=False, deterministic=True)
+    assert sum(c.source.values()) == 50 * 2
+    idle = sum(n for name, n in c.source.items() if name.endswith(", idle"))
+    assert sum(c.orders.values()) == idle
+    accepted = {kind for (kind, ok), n in c.orders.items() if ok and n}
+    if run.startswith("off-piam"):  # it mines without its mask (REPORT.md: 40.0 greedy)
+        assert c.reward > 0 and {"HARVEST", "RETURN"} <= accepted
+    else:  # penalty-0.1 s1 never mines: own units only, no order but NONE accepted
+        assert c.reward == 0 and accepted <= {"NONE"}
+        assert set(c.source) <= {"own Worker, idle", "own Base, idle"}
+    text = census.format_census(c)
+    assert text.splitlines()[0].endswith("mask removed, as in MR, greedy")
