@@ -7,6 +7,10 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from iamx.learn.final_eval import FinalEval
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
@@ -107,10 +111,12 @@ def _read_config_file(path: str) -> dict[str, object]:
 GRID_AXES = ("algorithms", "maps", "envs", "seeds")
 
 
-def _grid_cell(path: str, data: dict[str, object], args: argparse.Namespace) -> dict[str, object]:
+def _grid_cell(
+    path: str, data: dict[str, object], args: argparse.Namespace
+) -> tuple[dict[str, object], FinalEval | None]:
     """The config of the one run of grid file `path` that --algo, --env and --seed pick (each
-    narrows the grid's runs; together they must leave exactly one): what `iamx sweep` would
-    train for that cell."""
+    narrows the grid's runs; together they must leave exactly one), and the grid's final
+    evaluation: what `iamx sweep` would do for that cell."""
     from iamx.learn.variants import get_variant
     from iamx.runner.grid import RunSpec, parse_grid
 
@@ -143,7 +149,7 @@ def _grid_cell(path: str, data: dict[str, object], args: argparse.Namespace) -> 
             f"pick one with --algo, --env and --seed (run {example} is --algo {a} --env {e} "
             f"--seed {s[1:]})"
         )
-    return chosen[0].config.to_dict()
+    return chosen[0].config.to_dict(), grid.final_eval
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -173,8 +179,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.config:
         base = _read_config_file(args.config)
     grid_cell = any(axis in base for axis in GRID_AXES)
+    final_eval = _final_eval_flags(args)
     if grid_cell:  # a grid file: the flags pick its cell, they do not override it
-        base = _grid_cell(args.config, base, args)
+        base, grid_eval = _grid_cell(args.config, base, args)
+        final_eval = final_eval or grid_eval
     for flag, key in (
         ("algo", "algo"),
         ("map", "map"),
@@ -238,7 +246,29 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(
             f"{args.out}: trained {result['global_step']} steps, {result['updates']} updates{note}"
         )
+    if final_eval is not None:
+        from iamx.learn.evaluate import run_final_evals
+
+        results = run_final_evals(out, final_eval)
+        for res in results:
+            print(f"{args.out}: final evaluation, {res.text()}")
+        if not results:
+            print(f"{args.out}: final evaluation already recorded ({', '.join(final_eval.modes)})")
     return EXIT_OK
+
+
+def _final_eval_flags(args: argparse.Namespace) -> FinalEval | None:
+    """--final-eval N [--final-eval-modes M,...] as a FinalEval (None without --final-eval)."""
+    from iamx.learn.final_eval import FINAL_EVAL_MODES, FinalEval
+
+    if args.final_eval is None:
+        if args.final_eval_modes is not None:
+            raise ValueError("--final-eval-modes needs --final-eval EPISODES")
+        return None
+    try:
+        return FinalEval(args.final_eval, args.final_eval_modes or FINAL_EVAL_MODES)
+    except ValueError as e:
+        raise ValueError(f"--final-eval: {e}") from None
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -445,6 +475,18 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep gives the run",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--final-eval",
+        type=int,
+        metavar="EPISODES",
+        help="once trained, play the final policy with the mask removed for EPISODES games per "
+        "mode and record it (as iamx eval --mask-removed; skipped if the log has it)",
+    )
+    p.add_argument(
+        "--final-eval-modes",
+        metavar="MODES",
+        help="with --final-eval: sampled, greedy or sampled,greedy (the default)",
+    )
 
     p = add("sweep", _cmd_sweep, "train every run of a grid file, resumably (local or Ray)")
     p.add_argument("grid", help="grid file (TOML), e.g. experiments/paper.toml")

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from iamx.envs.vector import step_info
+from iamx.learn.final_eval import FinalEval, missing_final_evals
 from iamx.learn.ppo import RUN_LOG, EpisodeTracker, load_policy
 from iamx.runlog import Channel, RunLogWriter
 
@@ -112,3 +113,18 @@ def _write_gif(path: str | Path, frames: list[np.ndarray]) -> None:
 
     images = [Image.fromarray(f) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=100, loop=0)
+
+
+def run_final_evals(run_dir: str | Path, final_eval: FinalEval) -> list[EvalResult]:
+    """Play the evaluations of `final_eval` that the finished run's log still lacks
+    (`missing_final_evals`), each with the mask removed and seed 0, as `iamx eval RUN
+    --mask-removed --episodes N [--deterministic]` does, and record them in its log."""
+    return [
+        evaluate_run(
+            run_dir,
+            episodes=final_eval.episodes,
+            mask_removed=True,
+            deterministic=mode == "greedy",
+        )
+        for mode in missing_final_evals(run_dir, final_eval)
+    ]

@@ -3,6 +3,7 @@
 Both executors run exactly the same thing for a run — the subprocess
 
     python -m iamx train --config RUN_DIR/config.json --out RUN_DIR --quiet --threads T
+        [--final-eval N --final-eval-modes sampled,greedy]   (a grid with [final_eval])
 
 with stdout and stderr appended to ``RUN_DIR/train.log`` — so a run's resume semantics (the
 train command continues from its checkpoint and truncates its log back to it) are identical
@@ -32,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
+
+from iamx.learn.final_eval import FinalEval
 
 __all__ = [
     "EXECUTORS",
@@ -70,6 +73,8 @@ class TrainJob:
     """torch threads (and OMP/MKL/NUMBA threads) of the train process."""
     attempt: int
     """1 for a run's first start (counted over all sweeps), for the train.log header."""
+    final_eval: FinalEval | None = None
+    """The grid's ``[final_eval]``: the train process then evaluates the finished run."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +108,7 @@ def train_command(job: TrainJob, *, parent_pid: int | None = None) -> list[str]:
         "--quiet",
         "--threads",
         str(job.threads),
+        *(job.final_eval.cli_args() if job.final_eval is not None else ()),
     ]
     if sys.platform.startswith("linux"):
         # -I -S: the wrapper needs only the standard library; start it fast and isolated.

@@ -20,6 +20,10 @@ overrides::
     [train]                              # optional: any other TrainConfig field
     mr_interval = 5
 
+    [final_eval]                         # optional: evaluate each finished run's final policy
+    episodes = 20                        # with the mask removed, 20 games per mode (default 20)
+    modes = ["sampled", "greedy"]        # default both (iamx.learn.final_eval)
+
 An entry of ``envs`` is a string (the forms of ``maps``, a gymnasium id, or ``"module:EnvId"``)
 or an inline table (one line, as TOML wants) with ``id`` and any of ``name`` (its label in run
 ids), ``kwargs`` (constructor arguments: ``gymnasium.make``'s, or `MiningVecEnv`'s for a μRTS
@@ -53,6 +57,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from iamx.envs.maps import STUDY_MAPS, MapError
 from iamx.learn.config import PRESETS, ConfigError, TrainConfig, preset_config
+from iamx.learn.final_eval import FinalEval
 from iamx.learn.variants import UnknownVariantError, get_variant
 
 if TYPE_CHECKING:
@@ -86,6 +91,7 @@ GRID_KEYS: tuple[str, ...] = (
     "preset",
     "total_steps",
     "train",
+    "final_eval",
 )
 #: Keys of an inline table in ``envs``, in the order the documentation lists them.
 ENV_TABLE_KEYS: tuple[str, ...] = (
@@ -182,6 +188,8 @@ class Grid:
     """The grid file this was read from (None for a grid built in code)."""
     envs: tuple[EnvEntry, ...] = ()
     """The ``envs`` key's entries (XML paths absolute); `environments` adds the maps."""
+    final_eval: FinalEval | None = None
+    """The ``[final_eval]`` table: what the sweep plays of each finished run; None: nothing."""
 
     @property
     def environments(self) -> tuple[EnvEntry, ...]:
@@ -341,6 +349,7 @@ def parse_grid(data: Mapping[str, Any], *, source: Path | None = None) -> Grid:
     except ConfigError as e:
         raise GridError(str(e)) from None
 
+    final_eval = _final_eval(where, data.get("final_eval"))
     entries, map_hw = _resolve_entries(where, pending, train, shared, algorithms[0], seeds[0])
     grid = Grid(
         name=name,
@@ -353,12 +362,26 @@ def parse_grid(data: Mapping[str, Any], *, source: Path | None = None) -> Grid:
         description=description,
         source=source,
         envs=entries[len(maps) :],
+        final_eval=final_eval,
     )
     runs = grid.runs()  # every config validated now, not when its turn comes
     ids = [r.run_id for r in runs]
     assert len(set(ids)) == len(ids), "entry names, variants and seeds are each distinct"
     _check_buildable(where, runs, map_hw)
     return grid
+
+
+def _final_eval(where: str, table: Any) -> FinalEval | None:
+    if table is None:
+        return None
+    example = 'episodes = 20, modes = ["sampled", "greedy"]'
+    if not isinstance(table, dict):
+        raise GridError(f"{where}: [final_eval] must be a table ({example}), got {table!r}")
+    _check_keys(f"{where}: [final_eval]", table.keys(), ("episodes", "modes"), "key")
+    try:
+        return FinalEval(**table)
+    except ValueError as e:
+        raise GridError(f"{where}: [final_eval] {e} ({example})") from None
 
 
 class _Pending(NamedTuple):

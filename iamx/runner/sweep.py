@@ -13,6 +13,12 @@ checkpoint present) are skipped, interrupted ones continue from their checkpoint
 command resumes itself, truncating its log back to the checkpoint, so no metric is lost or
 duplicated), and failed ones are tried again, up to ``1 + retries`` attempts per sweep.
 
+A grid with ``[final_eval]`` also evaluates every finished run's final policy with the mask
+removed (iamx.learn.final_eval): the train command plays, after training, each evaluation that
+the run's log does not hold yet, so a run is done once it is trained *and* evaluated. A run
+trained before the grid asked, or killed while evaluating, is evaluated by the next sweep
+without being trained again; one evaluated by hand with the same settings is left as it is.
+
 Editing the grid file afterwards: adding algorithms, maps or seeds is allowed (the new runs are
 added). Changing anything that alters the config of a run that already exists here is refused,
 naming the differing settings, because that run's checkpoint and log belong to the old settings;
@@ -41,6 +47,7 @@ from typing import Any, TextIO
 
 from iamx.learn.config import TrainConfig
 from iamx.learn.config import config_changes as learn_config_changes
+from iamx.learn.final_eval import FinalEval, missing_final_evals, recorded_final_evals
 from iamx.runner.executors import (
     EXECUTORS,
     Executor,
@@ -366,12 +373,17 @@ def _execute(
         p = read_progress(results / spec.run_id)
         done = manifest.get(spec.run_id).state == RunState.DONE
         steps[spec.run_id] = totals[spec.run_id] if done else (p.step if p else 0)
-    queue = deque(rid for rid in by_id if manifest.get(rid).state != RunState.DONE)
+    # A done run whose log lacks an evaluation the grid's [final_eval] asks for goes through the
+    # same train command again: training finds nothing to do, then the evaluation is played.
+    due = {rid for rid in by_id if missing_final_evals(results / rid, grid.final_eval)}
+    queue = deque(rid for rid in by_id if manifest.get(rid).state != RunState.DONE or rid in due)
     budget = dict.fromkeys(queue, 1 + options.retries)
     counts = manifest.counts(by_id)
+    to_train = sum(manifest.get(rid).state != RunState.DONE for rid in queue)
+    evals = f", {len(queue) - to_train} to evaluate" if len(queue) > to_train else ""
     print(
-        f"sweep {grid.name}: {len(runs)} runs, {counts[RunState.DONE]} done, {len(queue)} to "
-        f"run -> {results}\n  executor: {executor.describe()}",
+        f"sweep {grid.name}: {len(runs)} runs, {counts[RunState.DONE]} done, {to_train} to "
+        f"run{evals} -> {results}\n  executor: {executor.describe()}",
         file=stream,
         flush=True,
     )
@@ -405,12 +417,18 @@ def _execute(
                 threads = _read_json(results / rid / CONFIG) or {}
                 executor.submit(
                     TrainJob(
-                        rid, results / rid, int(threads.get("torch_threads") or 1), record.attempts
+                        rid,
+                        results / rid,
+                        int(threads.get("torch_threads") or 1),
+                        record.attempts,
+                        grid.final_eval,
                     )
                 )
             for outcome in executor.wait(_POLL_S):
                 running.pop(outcome.run_id, None)
-                retry = _finish(outcome, results, manifest, budget, display, len(runs), by_id)
+                retry = _finish(
+                    outcome, results, manifest, budget, display, len(runs), by_id, grid.final_eval
+                )
                 if retry:
                     queue.append(outcome.run_id)
                 if manifest.get(outcome.run_id).state == RunState.DONE:
@@ -454,21 +472,29 @@ def _finish(
     display: SweepDisplay,
     total: int,
     by_id: dict[str, RunSpec],
+    final_eval: FinalEval | None = None,
 ) -> bool:
     """Record an attempt's end; True if the run should be tried again in this sweep."""
     rid = outcome.run_id
     run_dir = results / rid
     common = {"finished": now_iso(), "returncode": outcome.returncode, "host": outcome.host}
     # Done means the final checkpoint exists (the same test a later sweep uses), whatever the
-    # exit status: a process killed after writing it has nothing left to do.
-    if _finished(run_dir):
+    # exit status: a process killed after writing it has nothing left to do but the final
+    # evaluation, which the next attempt (or sweep) plays.
+    missing = missing_final_evals(run_dir, final_eval)
+    if _finished(run_dir) and not missing:
         manifest.set(rid, state=RunState.DONE, error=None, **common)
         n_done = manifest.counts(by_id)[RunState.DONE]
         p = read_progress(run_dir)
         ret = "" if p is None or p.recent_return is None else f", return {p.recent_return:.2f}"
+        if final_eval is not None:
+            played = recorded_final_evals(run_dir, final_eval)
+            ret += "".join(f", MR {m} {e['r_episode']['mean']:.2f}" for m, e in played.items())
         display.event(f"[{n_done}/{total}] {rid} done in {_duration(outcome.wall_s)}{ret}")
         return False
-    if outcome.returncode is None:
+    if missing and _finished(run_dir):
+        why = f"trained, but its final evaluation ({', '.join(missing)}) was not recorded"
+    elif outcome.returncode is None:
         why = outcome.detail or "the executor lost it"
     elif outcome.returncode < 0:
         why = f"killed by {signal.Signals(-outcome.returncode).name}"
@@ -532,6 +558,8 @@ def _dry_run(
         total = spec.config.num_updates * spec.config.batch_size
         if _finished(run_dir):
             state, step = "done", total
+            if missing_final_evals(run_dir, grid.final_eval):
+                state = "to evaluate"  # trained; its [final_eval] is not in its log yet
         else:
             p = read_progress(run_dir)
             step = p.step if p else 0

@@ -1,8 +1,8 @@
 """One report over several results folders: one Table 2 by map, per-map IQM, one CSV, errors."""
 
 import csv
-import json
 import io
+import json
 
 import pytest
 

@@ -62,12 +62,13 @@ def toml_value(v: object) -> str:
 
 
 def write_grid(path: Path, grid: dict, *, header: str = "") -> Path:
-    """A grid dict as a TOML file (top-level keys, then the [train] table)."""
+    """A grid dict as a TOML file (top-level keys, then its tables: [train], [final_eval])."""
     lines = [header] if header else []
-    lines += [f"{k} = {toml_value(v)}" for k, v in grid.items() if k != "train"]
-    if "train" in grid:
-        lines.append("[train]")
-        lines += [f"{k} = {toml_value(v)}" for k, v in grid["train"].items()]
+    lines += [f"{k} = {toml_value(v)}" for k, v in grid.items() if not isinstance(v, dict)]
+    for name, table in grid.items():
+        if isinstance(table, dict):
+            lines.append(f"[{name}]")
+            lines += [f"{k} = {toml_value(v)}" for k, v in table.items()]
     path.write_text("\n".join(lines) + "\n")
     return path
 

@@ -9,6 +9,7 @@ import pytest
 
 from iamx.cli import main
 from iamx.learn.config import preset_config
+from iamx.learn.final_eval import FinalEval
 from iamx.runner.grid import GridError, load_grid, parse_grid, run_id
 from tests.runner.conftest import TINY, write_grid
 
@@ -243,6 +244,9 @@ def test_experiment_grids():
         "on-piam", "co-iam", "penalty-0", "penalty-0.01", "penalty-0.1", "penalty-1"
     )  # fmt: skip
     assert len(huang.runs()) == 96 and huang.total_steps == 500_000
+    # the study's grids and the main job evaluate each finished run both ways, 20 games each
+    for stem in ("paper", "smoke", *columns):
+        assert grids[stem].final_eval == FinalEval(20, ("sampled", "greedy")), stem
     smoke = grids["smoke"].runs()
     assert len(smoke) == 6 and {c.map for c in (r.config for r in smoke)} == {"4x4"}
     assert all(r.config.num_updates == 74 and r.config.batch_size == 2048 for r in smoke)
