@@ -340,6 +340,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    import shlex
+
     from iamx.report import build_report
     from iamx.report.build import check_output_dir, check_output_file
 
@@ -356,6 +358,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         fmt=args.format,
         require_runs=True,
         normalize=args.normalize,
+        command=shlex.join(["iamx", *args.argv]),
     )
     if args.out is None:
         print(text, end="")  # the text ends with a newline: stdout gets what --out would
@@ -634,7 +637,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv  # `iamx report` writes its own command line into the report
     if args.version:
         from iamx import __version__
 

@@ -203,7 +203,11 @@ def test_report_end_to_end_in_a_subprocess(folders, tmp_path):
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
     assert result.stdout == f"wrote {out}\n" and result.stderr == ""
-    assert "| on-piam-MR (greedy) | 4.00 (1/2 runs evaluated) |" in out.read_text()
+    md = out.read_text()
+    assert "| on-piam-MR (greedy) | 4.00 (1/2 runs evaluated) |" in md
+    # the report says how to make it again, quoting as a shell needs ("out dir")
+    made = f"Made by `iamx report {small} {large} --out '{out}'`."
+    assert md.split("\n")[2] == made
     assert (out.parent / "mr_returns.png").stat().st_size > 10_000
     bad = subprocess.run(
         [sys.executable, "-m", "iamx", "report", str(small), str(small / "nope")],

@@ -485,10 +485,12 @@ def report_markdown(
     timestamp: str | None = None,
     normalize: str | None = None,
     progress: Sequence[GridProgress] | None = None,
+    command: str | None = None,
 ) -> str:
-    """The markdown report of `loaded`: grid progress (`progress`, by default `grid_progress`
-    of `loaded`, silently), Table 2, IQM per environment (and with `normalize`
-    "threshold", IQM over environments of normalized returns), figures, runs, skipped runs.
+    """The markdown report of `loaded`: the `command` that made it, grid progress (`progress`,
+    by default `grid_progress` of `loaded`, silently), Table 2, IQM per environment (and with
+    `normalize` "threshold", IQM over environments of normalized returns), figures, runs,
+    skipped runs.
 
     Over several results folders Table 2 takes its by-map layout and the run list a column
     naming each run's folder.
@@ -503,6 +505,8 @@ def report_markdown(
         else 'default (principled: "never" for unsolved runs, training and MR episodes kept apart)'
     )
     lines = ["# iamx report", ""]
+    if command is not None:
+        lines += [f"Made by `{command}`.", ""]
     if timestamp is not None:
         lines += [f"Generated {timestamp}.", ""]
     partial = sum(not m.complete for m in metrics)
@@ -556,6 +560,7 @@ def build_report(
     timestamp: str | None = None,
     require_runs: bool = False,
     normalize: str | None = None,
+    command: str | None = None,
 ) -> str:
     """Build the report of every run under `results_dir` (one folder or several) and return it.
 
@@ -580,6 +585,9 @@ def build_report(
             raw returns; "threshold": the markdown also has an IQM pooled over environments,
             each run's return divided by its environment's solve threshold (`iamx report
             --normalize threshold`). The CSV always holds raw per-run numbers.
+        command: the command line that made the report, written under its title (markdown
+            only; `iamx report` passes its own), so that a committed report says how to make it
+            again.
 
     Raises ReportError, before anything is written, if a results folder does not exist, is a
     file, holds no run (with `require_runs`) or shares a run id with another, if `out_md` is an
@@ -609,6 +617,7 @@ def build_report(
             timestamp=timestamp,
             normalize=normalize,
             progress=grid_progress(loaded, on_warning),
+            command=command,
         )
     if out is not None:
         write_text_atomic(out, text)
