@@ -1,7 +1,12 @@
-"""Learning, pinned: 4x4, paper preset, seed 1, 150,000 steps (SPEC D's "what to expect early").
+"""Learning, pinned: 4x4, paper preset, seed 1, the 150,000-step schedule of SPEC D's "what to
+expect early" (on-piam and off-piam reach training returns of about 40 by 40-70k steps).
 
-Both runs train at once, as subprocesses with one torch thread each, so the pair costs the time
-of one run on a 2-core machine.
+Each run trains the first 40 updates (81,920 steps) of that schedule, as `Trainer.run(
+max_updates=40)` stops a run part-way: the learning rate anneals exactly as in a 150k-step run,
+for a little over half its compute. Measured on this schedule: the last 10 episodes average 40.0
+(on-piam) and 39.9 (off-piam) at 81,920 steps, 40.0 and 39.5 at 100,352. Both runs train at
+once, as subprocesses with one torch thread each, so the pair costs the time of one run on a
+2-core machine.
 """
 
 import subprocess
@@ -11,8 +16,20 @@ import pytest
 
 from iamx.report.build import summarize_run
 
-STEPS = 150_000
+SCHEDULE = 150_000  # total_steps: what the learning rate anneals over (SPEC C)
+UPDATES = 40  # of 2,048 steps: 81,920 steps trained
 THRESHOLD = 30.0  # mean training return over the last 10 episodes (the near pile gives 40)
+
+_TRAIN = """
+import sys
+from iamx.learn.config import preset_config
+from iamx.learn.ppo import Trainer
+algo, out, schedule, updates = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+cfg = preset_config(
+    "paper", algo=algo, map="4x4", seed=1, total_steps=schedule, torch_threads=1
+)
+print(Trainer(cfg, out).run(max_updates=updates))
+"""
 
 
 @pytest.fixture(scope="module")
@@ -20,27 +37,7 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("learning")
     procs = {
         algo: subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "iamx",
-                "train",
-                "--algo",
-                algo,
-                "--map",
-                "4x4",
-                "--seed",
-                "1",
-                "--steps",
-                str(STEPS),
-                "--preset",
-                "paper",
-                "--threads",
-                "1",
-                "--quiet",
-                "--out",
-                str(root / algo),
-            ],
+            [sys.executable, "-c", _TRAIN, algo, str(root / algo), str(SCHEDULE), str(UPDATES)],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -50,6 +47,7 @@ def trained(tmp_path_factory):
     for algo, proc in procs.items():
         out, _ = proc.communicate(timeout=900)
         assert proc.returncode == 0, f"{algo} failed:\n{out}"
+        assert "'status': 'stopped'" in out, out  # part-way through its schedule, as intended
     return root
 
 
@@ -57,5 +55,6 @@ def trained(tmp_path_factory):
 @pytest.mark.parametrize("algo", ["on-piam", "off-piam"])
 def test_masked_ppo_learns_to_mine_4x4(trained, algo):
     metrics = summarize_run(trained / algo).to_json()
-    assert metrics["steps"] >= STEPS
+    assert metrics["steps"] >= UPDATES * 2048
+    assert metrics["total_steps"] == SCHEDULE
     assert metrics["train"]["r_episode"] >= THRESHOLD, metrics["train"]
