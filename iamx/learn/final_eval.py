@@ -6,9 +6,9 @@ A grid's ``[final_eval]`` table (``episodes = 20``, ``modes = ["sampled", "greed
 result in the run's log. "sampled" is the study's MR evaluation (SPEC D); "greedy" takes each
 component's mode, as sb3-contrib's ``evaluate_policy`` does by default.
 
-This module only reads logs (no torch): the sweep asks it which evaluations a run still lacks,
-so that a resumed sweep evaluates exactly those, and a run evaluated by hand with the same
-settings is not evaluated again.
+This module only reads run files (it imports no trainer, as the runner must not): the sweep asks
+it which evaluations a run still lacks, so that a resumed sweep evaluates exactly those, and a
+run evaluated by hand with the same settings is not evaluated again.
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ __all__ = [
 ]
 
 FINAL_EVAL_MODES = ("sampled", "greedy")
+# The trainer's file names (iamx.learn.ppo DONE, POLICY, CHECKPOINTS, RUN_LOG; checkpoint.FINAL),
+# spelled here so that the runner asks without importing the trainer; test_final_eval runs both.
 _DONE, _POLICY, _FINAL, _LOG = "done.json", "policy.pt", "checkpoints/final.pt", "run.mcap"
 
 
@@ -39,10 +41,9 @@ class FinalEval:
     modes: tuple[str, ...] = FINAL_EVAL_MODES
 
     def __post_init__(self) -> None:
-        if isinstance(self.episodes, bool) or not isinstance(self.episodes, int):
-            raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
+        n = self.episodes
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"episodes must be a positive integer, got {n!r}")
         object.__setattr__(self, "modes", parse_modes(self.modes))
 
     def cli_args(self) -> list[str]:
