@@ -20,6 +20,8 @@ from pathlib import Path
 from iamx.runlog import RunLogFileError, read_run_log
 
 __all__ = [
+    "DONE_MARKER",
+    "FINAL_CHECKPOINT",
     "FINAL_EVAL_MODES",
     "FinalEval",
     "missing_final_evals",
@@ -30,7 +32,9 @@ __all__ = [
 FINAL_EVAL_MODES = ("sampled", "greedy")
 # The trainer's file names (iamx.learn.ppo DONE, POLICY, CHECKPOINTS, RUN_LOG; checkpoint.FINAL),
 # spelled here so that the runner asks without importing the trainer; test_final_eval runs both.
-_DONE, _POLICY, _FINAL, _LOG = "done.json", "policy.pt", "checkpoints/final.pt", "run.mcap"
+# The runner takes DONE_MARKER and FINAL_CHECKPOINT from here too: one copy on its side.
+DONE_MARKER, FINAL_CHECKPOINT = "done.json", "checkpoints/final.pt"
+_POLICY, _LOG = "policy.pt", "run.mcap"
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,7 @@ def recorded_final_evals(run_dir: str | Path, final_eval: FinalEval) -> dict[str
     finished or whose log cannot be read."""
     run = Path(run_dir)
     try:
-        step = int(json.loads((run / _DONE).read_text())["global_step"])
+        step = int(json.loads((run / DONE_MARKER).read_text())["global_step"])
         evals = read_run_log(run / _LOG).evals
     except (OSError, ValueError, KeyError, TypeError, RunLogFileError):
         return {}
@@ -92,9 +96,9 @@ def missing_final_evals(run_dir: str | Path, final_eval: FinalEval | None) -> tu
     `policy.pt` whose checkpoints are not on this machine), or when `final_eval` is None. A log
     that cannot be read lacks all of them (evaluating appends to it, which reports why)."""
     run = Path(run_dir)
-    if final_eval is None or not (run / _DONE).exists():
+    if final_eval is None or not (run / DONE_MARKER).exists():
         return ()
-    if not (run / _POLICY).exists() and not (run / _FINAL).exists():
+    if not (run / _POLICY).exists() and not (run / FINAL_CHECKPOINT).exists():
         return ()
     have = recorded_final_evals(run, final_eval)
     return tuple(m for m in final_eval.modes if m not in have)

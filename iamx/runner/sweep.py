@@ -47,7 +47,13 @@ from typing import Any, TextIO
 
 from iamx.learn.config import TrainConfig
 from iamx.learn.config import config_changes as learn_config_changes
-from iamx.learn.final_eval import FinalEval, missing_final_evals, recorded_final_evals
+from iamx.learn.final_eval import (
+    DONE_MARKER,
+    FINAL_CHECKPOINT,
+    FinalEval,
+    missing_final_evals,
+    recorded_final_evals,
+)
 from iamx.runner.executors import (
     EXECUTORS,
     Executor,
@@ -84,12 +90,11 @@ __all__ = [
 EXIT_OK, EXIT_FAILED, EXIT_REFUSED, EXIT_INTERRUPTED = 0, 1, 2, 130
 GRID_COPY = "grid.toml"
 CONFIG = "config.json"
-FINAL = Path("checkpoints") / "final.pt"
-DONE_MARKER = "done.json"  # written by the trainer last; committed with the log, unlike checkpoints
 
 
 def _finished(run_dir: Path) -> bool:
-    return (run_dir / FINAL).exists() or (run_dir / DONE_MARKER).exists()
+    # done.json is written by the trainer last and committed with the log, unlike checkpoints
+    return (run_dir / FINAL_CHECKPOINT).exists() or (run_dir / DONE_MARKER).exists()
 
 
 _POLL_S = 0.5
