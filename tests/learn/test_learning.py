@@ -1,13 +1,12 @@
 """Learning, pinned: 4x4, paper preset, seed 1, the 150,000-step schedule of SPEC D's "what to
 expect early" (on-piam and off-piam reach training returns of about 40 by 40-70k steps).
 
-Each run trains the first 40 updates (81,920 steps) of that schedule, as `Trainer.run(
-max_updates=40)` stops a run part-way: the learning rate anneals exactly as in a 150k-step run,
-for a little over half its compute. Measured on this schedule: the last 10 episodes average 40.0
-(on-piam) and 39.9 (off-piam) at 81,920 steps, 40.0 and 39.5 at 100,352. Both runs train at
-once, as subprocesses with one torch thread each, so the pair costs the time of one run on a
-2-core machine.
-"""
+Each run trains the first 32 updates (65,536 steps) of that schedule, as `Trainer.run(
+max_updates=32)` stops a run part-way: the learning rate anneals exactly as in a 150k-step run,
+for under half its compute. Measured on this schedule (the last 10 episodes, from the logs of
+this test's 40-update version): on-piam 40.0 and off-piam 39.7 at 65,536 steps; 40.0 and 36.1 at
+57,344; 40.0 and 39.9 at 81,920. Both runs train at once, as subprocesses with one torch thread
+each, so the pair costs the time of one run on a 2-core machine."""
 
 import subprocess
 import sys
@@ -17,7 +16,7 @@ import pytest
 from iamx.report.build import summarize_run
 
 SCHEDULE = 150_000  # total_steps: what the learning rate anneals over (SPEC C)
-UPDATES = 40  # of 2,048 steps: 81,920 steps trained
+UPDATES = 32  # of 2,048 steps: 65,536 steps trained
 THRESHOLD = 30.0  # mean training return over the last 10 episodes (the near pile gives 40)
 
 _TRAIN = """
