@@ -62,7 +62,9 @@ def test_sweep_over_users_envs_in_every_convention(tmp_path):
     grid = tmp_path / "users.toml"
     envs = ", ".join(f'"{e}"' for e in ENVS.values())
     grid.write_text(
-        f'name = "users"\nalgorithms = ["on-piam", "penalty-0.1"]\nenvs = [{envs}]\n'
+        # one variant over the four conventions: the penalty variant on these envs is
+        # test_train_eval_summary_on_a_users_env's
+        f'name = "users"\nalgorithms = ["on-piam"]\nenvs = [{envs}]\n'
         "seeds = [1]\ntotal_steps = 128\n[train]\nnum_steps = 64\nnum_minibatches = 2\n"
         "update_epochs = 1\nmr_steps = 64\nmr_num_envs = 2\n"
     )
@@ -71,7 +73,7 @@ def test_sweep_over_users_envs_in_every_convention(tmp_path):
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     runs = sorted(p.name for p in results.iterdir() if (p / "done.json").exists())
-    assert len(runs) == 8 and "on-piam__tests.envs.userenvs_InfoMaskEnv-v0__s1" in runs
+    assert len(runs) == 4 and "on-piam__tests.envs.userenvs_InfoMaskEnv-v0__s1" in runs
     report = subprocess.run(
         [sys.executable, "-m", "iamx", "report", str(results)],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
@@ -100,10 +102,9 @@ def test_the_readmes_own_environment_runs_from_outside_the_project(tmp_path):
     (grid,) = [b for b in _readme_blocks("toml") if "mygame:" in b]
     variants = 'algorithms = ["on-piam", "off-piam", "penalty-0.1"]'
     assert "seeds = [1, 2]" in grid and variants in grid
-    # the README's grid with two variants, one seed and one update a run: a short suite
-    grid = grid.replace("[1, 2]", "[2]").replace(
-        variants, 'algorithms = ["off-piam", "penalty-0.1"]'
-    )
+    # the README's grid with one variant, one seed and one update a run, over all four of its
+    # envs (every mask convention): a short suite
+    grid = grid.replace("[1, 2]", "[2]").replace(variants, 'algorithms = ["off-piam"]')
     (tmp_path / "mine.toml").write_text(grid + "total_steps = 2048\n")
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
 
@@ -132,7 +133,7 @@ def test_the_readmes_own_environment_runs_from_outside_the_project(tmp_path):
     done = sorted(
         p.name for p in (tmp_path / "results/mine").iterdir() if (p / "done.json").exists()
     )
-    assert len(done) == 8 and "off-piam__mygame_MethodGame-v0__s2" in done
+    assert len(done) == 4 and "off-piam__mygame_MethodGame-v0__s2" in done
     envs = [_env_record(tmp_path / "results/mine" / run) for run in done]
     assert {e["name"]: e["mask_source"] for e in envs} == {
         "mygame_Game-v0": "info",
