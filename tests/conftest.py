@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Compile the game's numba kernels once, in the controller, before xdist starts its workers.
+    """In the controller, before xdist starts its workers: one torch thread a process, and the
+    game's numba kernels compiled once.
 
     On a clean clone the kernels are not yet in their on-disk cache (`cache=True`, under
     iamx/envs/__pycache__), and compiling them takes about 30 s of CPU. Without this, both
@@ -15,6 +18,13 @@ def pytest_configure(config: pytest.Config) -> None:
     """
     if hasattr(config, "workerinput"):  # an xdist worker: the controller has done it
         return
+    if getattr(config.option, "numprocesses", None):
+        # One torch (OpenMP) thread per process, for the workers and every process they start:
+        # xdist already runs a worker per core, and two workers of two threads each on two
+        # cores spend their time spinning (tests/learn/test_trainer.py and tests/envs: 173 s
+        # with torch's default, 126 s with one thread, on 2 cores, 2026-12-17). A test that
+        # asks for threads (`--threads`, `torch_threads`) still gets them.
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
     from iamx.envs.random_play import MaskedRandomPolicy
     from iamx.envs.vector import MaskMode, MiningVecEnv
 
