@@ -33,6 +33,5 @@ def pytest_configure(config: pytest.Config) -> None:
         env.reset(seed=0)
         policy = MaskedRandomPolicy(env.nvec, seed=0)
         for _ in range(3):
-            env.step(policy(env.action_masks()))
-        env.unit_action_masks()
+            env.step(policy(env.action_masks()))  # full mode: the per-unit masks' kernel too
         env.close()
