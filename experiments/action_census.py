@@ -13,6 +13,10 @@ checks its own sorting: the reward it was paid must equal the accepted harvests 
 counted, or it stops with an error.
 
     python experiments/action_census.py results/paper-10x10/penalty-0.1__10x10__s1 [--masked]
+
+`--timeline` also prints game 0 step by step, one letter per step, and what each game left on
+the map's Resource cells. A count tells how often; the timeline tells when, which is what
+separates a policy that mines slowly from one that mines at full speed and then stops.
 """
 
 from __future__ import annotations
@@ -28,6 +32,10 @@ from iamx.learn.ppo import load_policy
 
 TYPES = ("NONE", "MOVE", "HARVEST", "RETURN", "PRODUCE", "ATTACK")
 UNITS = ("empty", "Resource", "Base", "Barracks", "Worker", "Light", "Heavy", "Ranged")
+# Timeline letters: an own idle unit's order by type (upper case accepted, lower case refused);
+# otherwise what the source cell holds.
+LETTERS = "NMHRPA"
+PICKED = {"empty": ".", "Resource": "r", "enemy unit": "e", "own unit, busy": "b"}
 # Offsets in a unit_action_masks row: [6 types | 4 move | 4 harvest | 4 return | 4 produce dir |
 # 7 produce type | H*W attack]; the action's components 2-7 are those parameters in that order.
 _PARAMS = {1: ((2, 6),), 2: ((3, 10),), 3: ((4, 14),), 4: ((5, 18), (6, 22)), 5: ((7, 29),)}
@@ -50,6 +58,8 @@ class Census:
     orders: Counter[tuple[str, bool]]  # own idle units' orders by (type, accepted)
     reward: int  # paid over all games
     invalid: tuple[int, int, int]  # a_null, a_busy, a_owner over all games
+    timeline: str  # game 0, one letter per step (LETTERS, PICKED)
+    resources_left: list[list[int]]  # per game, each Resource cell's amount at the last step
 
 
 def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic: bool) -> Census:
@@ -63,22 +73,33 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
     orders: Counter[tuple[str, bool]] = Counter()
     paid = accepted_rewarded = 0
     invalid = np.zeros(3, np.int64)
+    timeline: list[str] = []
+    left: list[list[int]] = []
+    piles = np.flatnonzero(env.raw_observation().reshape(games, 5, -1)[0, 3] == 1)
     for _ in range(steps):
         raw = env.raw_observation().reshape(games, 5, -1)  # planes hp, res, owner+1, type+1, act
+        # read before stepping: the step that ends a game resets it
+        left = raw[:, 1, piles].tolist()
         unit = env.unit_action_masks()
         actions = trainer.act(env, obs, mask_removed=not masked, deterministic=deterministic)
         for g, a in enumerate(actions.cpu().numpy()):
             cell = int(a[0])
             owner, kind = raw[g, 2, cell], raw[g, 3, cell]
             if kind == 0 or kind == 1 or owner == 2:
-                source[UNITS[kind] if owner != 2 else "enemy unit"] += 1
+                name = UNITS[kind] if owner != 2 else "enemy unit"
+                letter = PICKED[name]
             elif not unit[g, cell].any():
-                source["own unit, busy"] += 1
+                name = "own unit, busy"
+                letter = PICKED[name]
             else:
-                source[f"own {UNITS[kind]}, idle"] += 1
+                name = f"own {UNITS[kind]}, idle"
                 ok = accepted(unit[g, cell], a)
                 orders[(TYPES[int(a[1])], ok)] += 1
                 accepted_rewarded += ok and int(a[1]) in (2, 3)
+                letter = LETTERS[int(a[1])] if ok else LETTERS[int(a[1])].lower()
+            source[name] += 1
+            if g == 0:
+                timeline.append(letter)
         obs, reward, _, info = trainer._step_env(env, actions)
         paid += int(np.asarray(reward).sum())
         invalid += np.asarray(info["invalid"]).sum(axis=0)
@@ -89,11 +110,21 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
         )
     null, busy, owner = (int(x) for x in invalid)
     return Census(
-        run_dir, steps, games, masked, deterministic, source, orders, paid, (null, busy, owner)
+        run_dir,
+        steps,
+        games,
+        masked,
+        deterministic,
+        source,
+        orders,
+        paid,
+        (null, busy, owner),
+        "".join(timeline),
+        left,
     )
 
 
-def format_census(c: Census) -> str:
+def format_census(c: Census, *, timeline: bool = False) -> str:
     total = c.steps * c.games
     how = "masked, as in training" if c.masked else "mask removed, as in MR"
     pick = "greedy" if c.deterministic else "sampled"
@@ -114,6 +145,13 @@ def format_census(c: Census) -> str:
         f"  per 200 steps: reward {c.reward * scale:.1f}; a_null, a_busy, a_owner "
         + ", ".join(f"{x * scale:.1f}" for x in c.invalid)
     )
+    if timeline:
+        lines.append(
+            "  game 0, step by step (MOVE HARVEST RETURN ...: an own idle unit's order, lower "
+            "case if refused; . empty cell, b busy unit, r Resource, e enemy):"
+        )
+        lines += [f"    {c.timeline[i : i + 50]}" for i in range(0, len(c.timeline), 50)]
+        lines.append(f"  left on the Resource cells at the last step, per game: {c.resources_left}")
     return "\n".join(lines)
 
 
@@ -124,13 +162,16 @@ def main() -> None:
     parser.add_argument("--games", type=int, default=8, help="games at once (default 8)")
     parser.add_argument("--masked", action="store_true", help="play masked, as in training")
     parser.add_argument("--deterministic", action="store_true", help="each component's mode")
+    parser.add_argument(
+        "--timeline", action="store_true", help="also game 0 step by step, and what is left"
+    )
     args = parser.parse_args()
     torch.manual_seed(0)
     for run in args.runs:
         found = census(
             run, args.steps, args.games, masked=args.masked, deterministic=args.deterministic
         )
-        print(format_census(found))
+        print(format_census(found, timeline=args.timeline))
 
 
 if __name__ == "__main__":

@@ -54,3 +54,19 @@ def test_census_of_a_committed_run_agrees_with_the_engine(run):
         assert set(c.source) <= {"own Worker, idle", "own Base, idle"}
     text = census.format_census(c)
     assert text.splitlines()[0].endswith("mask removed, as in MR, greedy")
+
+
+def test_timeline_of_penalty_001_stops_at_the_piles_last_three():
+    # results/README.md: the penalty-0.01 policies mine at full speed (MOVE HARVEST MOVE RETURN)
+    # for 66 steps, then stop when the pile's one-hot resource plane leaves its ">= 4" bin
+    torch.manual_seed(0)
+    c = census.census(
+        str(RUNS / "penalty-0.01__10x10__s1"), 80, 1, masked=False, deterministic=True
+    )
+    assert len(c.timeline) == 80
+    assert c.timeline == "MHMR" * 16 + "MH" + "." * 14
+    assert c.resources_left == [[3, 20]]  # the near pile (0,0) and the far one (9,9)
+    counts = {kind: n for (kind, ok), n in c.orders.items() if ok}
+    assert counts == {"MOVE": 33, "HARVEST": 17, "RETURN": 16}
+    assert "left on the Resource cells" in census.format_census(c, timeline=True)
+    assert "step by step" not in census.format_census(c)
