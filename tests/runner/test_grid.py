@@ -239,13 +239,16 @@ def test_experiment_grids():
         col = {r.run_id: r.config for r in grids[column].runs()}
         assert col == {rid: c for rid, c in runs.items() if c.map == map_name}
         assert len(col) == 20
+    # the 4x4 rerun trains the same 20 configs as the 4x4 column, into its own folder
+    rerun = {r.run_id: r.config for r in grids["paper-4x4-rerun"].runs()}
+    assert rerun == {r.run_id: r.config for r in grids["paper-4x4"].runs()}
     huang = grids["huang2020"]
     assert huang.algorithms == (
         "on-piam", "co-iam", "penalty-0", "penalty-0.01", "penalty-0.1", "penalty-1"
     )  # fmt: skip
     assert len(huang.runs()) == 96 and huang.total_steps == 500_000
     # the study's grids and the main job evaluate each finished run both ways, 20 games each
-    for stem in ("paper", "smoke", *columns):
+    for stem in ("paper", "smoke", "paper-4x4-rerun", *columns):
         assert grids[stem].final_eval == FinalEval(20, ("sampled", "greedy")), stem
     smoke = grids["smoke"].runs()
     assert len(smoke) == 6 and {c.map for c in (r.config for r in smoke)} == {"4x4"}
