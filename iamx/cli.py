@@ -496,7 +496,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", help="results directory (default: results/<grid name>)")
     p.add_argument("--jobs", type=int, help="runs at once (default: cores; ray: what fits)")
     p.add_argument(
-        "--threads", type=int, help="torch threads per new run (local; default: cores // jobs)"
+        "--threads",
+        type=int,
+        help="torch threads per run (local; default: cores // jobs); a run with a checkpoint "
+        "keeps the count it was checkpointed with",
     )
     p.add_argument(
         "--retries", type=int, default=1, help="extra attempts for a failed run (default 1)"

@@ -32,8 +32,9 @@ __all__ = [
 FINAL_EVAL_MODES = ("sampled", "greedy")
 # The trainer's file names (iamx.learn.ppo DONE, POLICY, CHECKPOINTS, RUN_LOG; checkpoint.FINAL),
 # spelled here so that the runner asks without importing the trainer; test_final_eval runs both.
-# The runner takes DONE_MARKER and FINAL_CHECKPOINT from here too: one copy on its side.
+# The runner takes DONE_MARKER and the checkpoint paths from here too: one copy on its side.
 DONE_MARKER, FINAL_CHECKPOINT = "done.json", "checkpoints/final.pt"
+LATEST_CHECKPOINT = "checkpoints/latest.pt"  # checkpoint.LATEST: where a run resumes from
 _POLICY, _LOG = "policy.pt", "run.mcap"
 
 

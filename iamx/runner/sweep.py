@@ -50,6 +50,7 @@ from iamx.learn.config import config_changes as learn_config_changes
 from iamx.learn.final_eval import (
     DONE_MARKER,
     FINAL_CHECKPOINT,
+    LATEST_CHECKPOINT,
     FinalEval,
     missing_final_evals,
     recorded_final_evals,
@@ -249,13 +250,23 @@ def _describe_changes(changed: dict[str, dict[str, tuple[Any, Any]]]) -> str:
 
 
 def _config_with_threads(spec: RunSpec, grid: Grid, results: Path, threads: int) -> TrainConfig:
-    """The config a run trains with: the grid's, with the run's thread count (the one already
-    in its config.json if it has started before, else this executor's)."""
+    """The config a run trains with: the grid's, with the run's thread count.
+
+    A run with a checkpoint keeps the count in its config.json: the checkpoint resumes only
+    under the config it was made with, and the thread count is part of it (it changes the
+    floating-point sums, so an interrupted run continues exactly as if never stopped). So does a
+    finished run, whose committed config.json must not change. Every other run gets this
+    executor's count, also one whose config.json an earlier sweep wrote (every sweep writes all
+    of them) but which never checkpointed, or lost its checkpoint on a fresh machine: it starts
+    from scratch anyway.
+    """
     if "torch_threads" in grid.train:
         return spec.config
-    old = _read_json(results / spec.run_id / CONFIG)
+    run_dir = results / spec.run_id
+    old = _read_json(run_dir / CONFIG)
     saved = old.get("torch_threads") if old else None
-    keep = saved if isinstance(saved, int) and saved > 0 else threads
+    bound = _finished(run_dir) or (run_dir / LATEST_CHECKPOINT).exists()
+    keep = saved if bound and isinstance(saved, int) and saved > 0 else threads
     return spec.config.replace(torch_threads=keep)
 
 

@@ -11,13 +11,23 @@ import sys
 import pytest
 
 from iamx.cli import main
+from iamx.learn.checkpoint import LATEST
 from iamx.learn.config import TrainConfig
+from iamx.learn.final_eval import LATEST_CHECKPOINT
+from iamx.learn.ppo import CHECKPOINTS
 from iamx.runlog import read_run_log
 from iamx.runner import executors
 from iamx.runner.executors import LocalExecutor, TrainJob, child_env, log_tail, train_command
+from iamx.runner.grid import load_grid
 from iamx.runner.lock import is_locked
 from iamx.runner.progress import RunProgress, SweepDisplay
-from iamx.runner.sweep import EXIT_INTERRUPTED, SweepError, SweepOptions, run_sweep
+from iamx.runner.sweep import (
+    EXIT_INTERRUPTED,
+    SweepError,
+    SweepOptions,
+    _config_with_threads,
+    run_sweep,
+)
 from tests.runner.conftest import (
     ONE,
     TINY,
@@ -169,6 +179,26 @@ def test_changed_config_refused_additions_allowed_force_retrains(tmp_path, capsy
 
 def _threads(run_dir):
     return json.loads((run_dir / "config.json").read_text())["torch_threads"]
+
+
+def test_only_a_checkpoint_or_a_finished_run_keeps_its_thread_count(tmp_path):
+    """Every sweep writes every run's config.json, so a run an earlier sweep never started (or
+    whose checkpoint stayed on another machine) has a thread count that binds nothing."""
+    grid = load_grid(write_grid(tmp_path / "one.toml", {**ONE, "seeds": [1, 2, 3]}))
+    results = tmp_path / "results"
+    specs = {spec.config.seed: spec for spec in grid.runs()}
+    for spec in specs.values():
+        (results / spec.run_id).mkdir(parents=True)
+        config = spec.config.replace(torch_threads=3).to_dict()
+        (results / spec.run_id / "config.json").write_text(json.dumps(config))
+    latest = results / specs[1].run_id / LATEST_CHECKPOINT
+    latest.parent.mkdir()
+    latest.write_bytes(b"")  # only its existence is read here
+    assert LATEST_CHECKPOINT == f"{CHECKPOINTS}/{LATEST}"  # the trainer's own path
+    (results / specs[2].run_id / "done.json").write_text("{}")
+    threads = {seed: _config_with_threads(spec, grid, results, 2).torch_threads
+               for seed, spec in specs.items()}  # fmt: skip
+    assert threads == {1: 3, 2: 3, 3: 2}
 
 
 def test_failed_run_is_retried_then_reported(tmp_path, capsys):
