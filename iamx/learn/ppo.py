@@ -143,6 +143,7 @@ class Trainer:
         self.out_dir = Path(out_dir)
         self.metadata = metadata or {}
         self.progress = progress
+        self._resumed_from: int | None = None  # the checkpoint's step once train() resumes one
         self.variant: Variant = get_variant(cfg.algo)
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
@@ -321,7 +322,7 @@ class Trainer:
             _write_json_atomic(self.out_dir / CONFIG, cfg.to_dict())
         if (ckpt_dir / LATEST).exists():
             self.load_state(load_checkpoint(ckpt_dir / LATEST), extending=extended_from is not None)
-            resumed_from = self.global_step
+            resumed_from = self._resumed_from = self.global_step
             log = RunLogWriter.resume(
                 self.out_dir / RUN_LOG, step=self.global_step, update=self.update, config=log_config
             )
@@ -549,6 +550,7 @@ class Trainer:
             "total_steps": self.cfg.num_updates * self.cfg.batch_size,
             "recent_return": recent,
             "sps": sps,
+            "resumed_from": self._resumed_from,
         }
         tmp = self.out_dir / "progress.json.tmp"
         tmp.write_text(json.dumps(progress))

@@ -29,6 +29,8 @@ class RunProgress:
     total_steps: int
     recent_return: float | None
     sps: float
+    resumed_from: int | None = None
+    """Global step the training process writing it resumed from; None if it started at 0."""
 
 
 def read_progress(run_dir: Path) -> RunProgress | None:
@@ -41,6 +43,7 @@ def read_progress(run_dir: Path) -> RunProgress | None:
             int(data["total_steps"]),
             None if data.get("recent_return") is None else float(data["recent_return"]),
             float(data.get("sps") or 0.0),
+            None if data.get("resumed_from") is None else int(data["resumed_from"]),
         )
     except (OSError, ValueError, KeyError, TypeError):
         return None

@@ -411,7 +411,8 @@ def _execute(
         stream=stream,
         live=options.live,
     )
-    running: dict[str, float] = {}  # run id -> start time
+    # run id -> its progress.json as this attempt found it, to tell what the attempt did
+    running: dict[str, RunProgress | None] = {}
     interrupted = False
     previous = _on_sigterm()
     try:
@@ -429,7 +430,7 @@ def _execute(
                     executor=executor.name,
                 )
                 budget[rid] -= 1
-                running[rid] = time.monotonic()
+                running[rid] = read_progress(results / rid)
                 threads = _read_json(results / rid / CONFIG) or {}
                 executor.submit(
                     TrainJob(
@@ -441,9 +442,17 @@ def _execute(
                     )
                 )
             for outcome in executor.wait(_POLL_S):
-                running.pop(outcome.run_id, None)
+                before = running.pop(outcome.run_id, None)
                 retry = _finish(
-                    outcome, results, manifest, budget, display, len(runs), by_id, grid.final_eval
+                    outcome,
+                    results,
+                    manifest,
+                    budget,
+                    display,
+                    len(runs),
+                    by_id,
+                    grid.final_eval,
+                    before,
                 )
                 if retry:
                     queue.append(outcome.run_id)
@@ -489,8 +498,11 @@ def _finish(
     total: int,
     by_id: dict[str, RunSpec],
     final_eval: FinalEval | None = None,
+    before: RunProgress | None = None,
 ) -> bool:
-    """Record an attempt's end; True if the run should be tried again in this sweep."""
+    """Record an attempt's end; True if the run should be tried again in this sweep.
+
+    `before` is the run's progress report when the attempt started."""
     rid = outcome.run_id
     run_dir = results / rid
     common = {"finished": now_iso(), "returncode": outcome.returncode, "host": outcome.host}
@@ -506,7 +518,10 @@ def _finish(
         if final_eval is not None:
             played = recorded_final_evals(run_dir, final_eval)
             ret += "".join(f", MR {m} {e['r_episode']['mean']:.2f}" for m, e in played.items())
-        display.event(f"[{n_done}/{total}] {rid} done in {_duration(outcome.wall_s)}{ret}")
+        # "done in 15m" after a resume would read as the run's time: say where the attempt began
+        resumed = p is not None and p != before and p.resumed_from is not None
+        took = _duration(outcome.wall_s) + (f" (from step {p.resumed_from:,})" if resumed else "")
+        display.event(f"[{n_done}/{total}] {rid} done in {took}{ret}")
         return False
     if missing and _finished(run_dir):
         why = f"trained, but its final evaluation ({', '.join(missing)}) was not recorded"

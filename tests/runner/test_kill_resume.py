@@ -101,6 +101,14 @@ def test_sigkilled_sweep_resumes_to_identical_metrics(tmp_path, capsys, tiny_ref
     assert rc == 0, err
     ids = tiny_run_ids()
     assert sweep_metrics(results, ids) == tiny_reference
+    for rid in ids:
+        # A run that trained on from its checkpoint says so in its "done in" line: that time is
+        # the attempt's, not the run's. One resumed at its last update had nothing to train.
+        log = read_run_log(results / rid / "run.mcap")
+        (line,) = [ln for ln in err.splitlines() if f"{rid} done in" in ln]
+        trained_on = log.resumes and log.resumes[-1]["step"] < log.updates[-1]["step"]
+        note = f"(from step {log.resumes[-1]['step']:,})" if trained_on else "(from step"
+        assert (note in line) == bool(trained_on), line
     runs = manifest(results)["runs"]
     assert all(runs[rid]["state"] == "done" for rid in ids)
     assert all(runs[rid]["attempts"] in (1, 2) for rid in ids)
