@@ -105,7 +105,11 @@ def test_sigkilled_sweep_resumes_to_identical_metrics(tmp_path, capsys, tiny_ref
         # A run that trained on from its checkpoint says so in its "done in" line: that time is
         # the attempt's, not the run's. One resumed at its last update had nothing to train.
         log = read_run_log(results / rid / "run.mcap")
-        (line,) = [ln for ln in err.splitlines() if f"{rid} done in" in ln]
+        lines = [ln for ln in err.splitlines() if f"{rid} done in" in ln]
+        if not lines:  # trained to the end before the kill, in one attempt: nothing to redo
+            assert not log.resumes
+            continue
+        (line,) = lines
         trained_on = log.resumes and log.resumes[-1]["step"] < log.updates[-1]["step"]
         note = f"(from step {log.resumes[-1]['step']:,})" if trained_on else "(from step"
         assert (note in line) == bool(trained_on), line
