@@ -523,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add(
         "summary",
         _cmd_summary,
-        "a run's Table 2 metrics (training and MR episodes) and its latest iamx eval results",
+        "a run's Table 2 metrics (training and MR episodes) and the iamx eval results kept",
     )
     p.add_argument("run_dir", help="a run folder (holding run.mcap), or its run.mcap")
     p.add_argument("--json", action="store_true", help="print a JSON object")

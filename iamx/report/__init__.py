@@ -1,7 +1,7 @@
 """The report: Table 2, its IQM per environment, per-run CSV and learning curves, from run logs.
 
 Reads `<results_dir>/<run_id>/run.mcap` files only (never training code). Layers, bottom up:
-`metrics` (per-run numbers of SPEC D from one log, and its latest `iamx eval` results), `stats`
+`metrics` (per-run numbers of SPEC D from one log, and the `iamx eval` results it keeps), `stats`
 (mean ± std, IQM, stratified bootstrap), `table` (Table 2 markdown, IQM per map, CSV), `plots`
 (PNG learning curves), `build` (`build_report`: one or more results directories in, markdown or
 CSV out).

@@ -28,8 +28,11 @@ scored", at that update's step.
 Besides the episodes logged during training, a run's log may hold `/eval` messages appended by
 `iamx eval` (one per evaluation of a checkpoint: its step, mask_removed, deterministic, the
 number of episodes and mean / std of r_episode, length, the a_* counts). Per run the
-report keeps the latest message of each kind (mask removed or not, greedy or sampled), in file
-order: `EvalMetrics`, `RunMetrics.evals`.
+report keeps one message of each kind (mask removed or not, greedy or sampled): of the latest
+step evaluated, the one with the most episodes, the latest of equals (`kept_evals`). So playing
+a finished run for a 5-game look (which `iamx eval` records too) does not replace its 20-game
+final evaluation in a report, while a longer or a repeated evaluation of the same size does:
+`EvalMetrics`, `RunMetrics.evals`.
 """
 
 from __future__ import annotations
@@ -434,7 +437,7 @@ was recorded gets its mean as the sum of the three means (its std cannot be reco
 
 @dataclass(frozen=True)
 class EvalMetrics:
-    """The latest `/eval` message of one kind in a run's log (`iamx eval`).
+    """The `/eval` message of one kind a report keeps of a run's log (`kept_evals`).
 
     Attributes:
         mask_removed: True if the policy played without its mask.
@@ -447,7 +450,7 @@ class EvalMetrics:
             a metric is absent when the message has none (an evaluation that finished no
             episode, a μRTS counter of another env). An older message's a_invalid has a mean
             (the sum of the three counters' means) but no std.
-        recorded: how many messages of this kind the log holds (the latest one is this).
+        recorded: how many messages of this kind the log holds (this is one of them).
     """
 
     mask_removed: bool
@@ -510,25 +513,35 @@ EVAL_KINDS = ((True, True), (True, False), (False, True), (False, False))
 """(mask_removed, deterministic) kinds in the order reports list them: greedy MR first."""
 
 
-def latest_evals(messages: Sequence[Mapping[str, Any]]) -> tuple[EvalMetrics, ...]:
-    """The latest (file order) `/eval` message of each kind, in `EVAL_KINDS` order.
+def kept_evals(messages: Sequence[Mapping[str, Any]]) -> tuple[EvalMetrics, ...]:
+    """One `/eval` message of each kind, in `EVAL_KINDS` order: of the latest step evaluated,
+    the one with the most episodes, and of those the latest in file order.
+
+    The step comes first because the report describes the run's last policy; the episodes next,
+    so that a short look at a run does not replace the longer evaluation it already has.
 
     Messages that are not iamx `/eval` messages (`eval_kind`) are ignored; a metric whose
     statistics are missing or not finite numbers is left out of `mean` / `std`.
     """
-    latest: dict[tuple[bool, bool], Mapping[str, Any]] = {}
+    kept: dict[tuple[bool, bool], Mapping[str, Any]] = {}
     counts: dict[tuple[bool, bool], int] = {}
     for message in messages:
         kind = eval_kind(message)
         if kind is None:
             continue
-        latest[kind] = message
+        # >=: of equal (step, episodes) the later message wins
+        held = kept.get(kind)
+        if held is None or (message["step"], message["episodes"]) >= (
+            held["step"],
+            held["episodes"],
+        ):
+            kept[kind] = message
         counts[kind] = counts.get(kind, 0) + 1
     out = []
     for kind in EVAL_KINDS:
-        if kind not in latest:
+        if kind not in kept:
             continue
-        message = latest[kind]
+        message = kept[kind]
         mean, std = {}, {}
         for name in EVAL_FIELDS:
             stats = message.get(name)
@@ -570,7 +583,7 @@ class RunMetrics:
         train: metrics of the training episodes.
         mr: metrics of the MR evaluation episodes; None when the log has none.
         paper_compat: True if computed with the reference analysis quirks.
-        evals: the latest `/eval` message of each kind (`latest_evals`); empty without any.
+        evals: the `/eval` message kept of each kind (`kept_evals`); empty without any.
         env: the run's environment (`EnvInfo`).
         valid_mass: `/update` valid_mass of the first and the last update that logged it (the
             unmasked policy's probability of a valid entry, averaged over the action's
@@ -604,7 +617,7 @@ class RunMetrics:
             object.__setattr__(self, "env", EnvInfo(self.map, source=self.map, recorded=False))
 
     def eval(self, *, mask_removed: bool, deterministic: bool) -> EvalMetrics | None:
-        """The latest `/eval` of that kind, or None if the run has none."""
+        """The kept `/eval` of that kind (`kept_evals`), or None if the run has none."""
         for e in self.evals:
             if (e.mask_removed, e.deterministic) == (mask_removed, deterministic):
                 return e
@@ -701,7 +714,7 @@ def compute_metrics(log: RunLog, run_id: str, *, paper_compat: bool = False) -> 
         train=train_m,
         mr=mr_m,
         paper_compat=paper_compat,
-        evals=latest_evals(log.evals),
+        evals=kept_evals(log.evals),
         env=env,
         valid_mass=(float(mass[0]), float(mass[-1])) if mass else None,
         valid_mass_joint=(float(joint[0]), float(joint[-1])) if joint else None,
@@ -801,8 +814,8 @@ def summary_text(metrics: RunMetrics) -> str:
             "  eval: none recorded (iamx eval RUN_DIR --mask-removed [--deterministic] adds one)"
         )
     for ev in m.evals:
-        latest = f" (latest of {ev.recorded})" if ev.recorded > 1 else ""
-        head = f"  eval, {ev.kind}: {ev.episodes} episodes, checkpoint at step {ev.step}{latest}"
+        of = f" (kept of {ev.recorded}: latest step, most episodes)" if ev.recorded > 1 else ""
+        head = f"  eval, {ev.kind}: {ev.episodes} episodes, checkpoint at step {ev.step}{of}"
         if not ev.mean:
             lines.append(head + "; no statistics")
             continue
@@ -819,7 +832,7 @@ def summary_text(metrics: RunMetrics) -> str:
 def summary_json(metrics: RunMetrics) -> dict[str, Any]:
     """The JSON form of `iamx summary --json`: `RunMetrics.to_json()` (with "env": name, kind,
     source, thresholds, counters, and whether the log recorded them) plus "error" (the reader's
-    note on a partial log, else null) and "evals" (`EvalMetrics.to_json()` of the latest
+    note on a partial log, else null) and "evals" (`EvalMetrics.to_json()` of the kept
     `/eval` message of each kind, greedy mask-removed first; empty without any)."""
     return {
         **metrics.to_json(),

@@ -15,8 +15,9 @@ A seed contributes only inside its own first..last logged step: it is never extr
 truncated or still-running seed simply drops out of the mean where its log ends.
 
 The MR figure also marks, per variant, the greedy mask-removed evaluation (`iamx eval
---mask-removed --deterministic`, each run's latest): a diamond at the mean checkpoint step and
-the mean return over the runs that have one, ±1 std, labelled with how many runs do ("2/4").
+--mask-removed --deterministic`, the one Table 2 keeps of each run): a diamond at the mean
+checkpoint step and the mean return over the runs that have one, ±1 std, labelled with how many
+runs do ("2/4").
 
 Figures are drawn with matplotlib's Agg canvas directly (no pyplot, no display, no global backend
 state), and written atomically.
@@ -40,7 +41,7 @@ from iamx.report.metrics import (
     EnvInfo,
     RunConfig,
     collide_mr_into_train,
-    latest_evals,
+    kept_evals,
 )
 from iamx.report.table import STD_DDOF, algo_sort_key, map_sort_key
 from iamx.runlog import RunLog
@@ -96,8 +97,8 @@ class RunCurves:
         valid_mass: `/update` valid_mass_joint, the unmasked policy's probability that its
             whole action is valid (empty for unmasked variants and older logs; see
             `_joint_valid_mass`).
-        greedy_mr: (checkpoint step, mean return) of the run's latest greedy mask-removed
-            `/eval`; None without one.
+        greedy_mr: (checkpoint step, mean return) of the run's kept greedy mask-removed
+            `/eval` (`kept_evals`); None without one.
     """
 
     algo: str
@@ -118,7 +119,7 @@ def run_curves(log: RunLog, config: RunConfig, *, paper_compat: bool = False) ->
     greedy = next(
         (
             (e.step, e.r_episode)
-            for e in latest_evals(log.evals)
+            for e in kept_evals(log.evals)
             if e.mask_removed and e.deterministic and e.r_episode is not None
         ),
         None,

@@ -83,7 +83,7 @@ CSV_COLUMNS = (
     "complete",
 )
 """Columns of `runs_csv`: one row per run and episode kind ("train" / "mr" in `episodes`, and
-"mr_greedy" / "mr_eval" for the run's latest greedy / sampled mask-removed `/eval`, if any).
+"mr_greedy" / "mr_eval" for the run's kept greedy / sampled mask-removed `/eval`, if any).
 "map" is the run's environment; a_null, a_busy, a_owner are empty for an env other than μRTS,
 t_first is empty when never and when the env has no first threshold."""
 
@@ -151,7 +151,7 @@ class Row:
 
 @dataclass(frozen=True)
 class EvalRow:
-    """A row of `iamx eval` results: the latest mask-removed `/eval` of each run of one algorithm
+    """A row of `iamx eval` results: the kept mask-removed `/eval` of each run of one algorithm
     on one map, greedy ("X-MR (greedy)") or sampled ("X-MR (eval)").
 
     Attributes:
@@ -180,7 +180,7 @@ class EvalRow:
         return 2 if self.deterministic else 3
 
     def evals(self) -> list[EvalMetrics | None]:
-        """Per run (seed order) its latest evaluation of this kind with statistics, else None."""
+        """Per run (seed order) its kept evaluation of this kind with statistics, else None."""
         out = []
         for run in self.runs:
             e = run.eval(mask_removed=True, deterministic=self.deterministic)
@@ -408,8 +408,9 @@ def table2_caption(
     )
     if evals:
         text += (
-            " X-MR (greedy) / X-MR (eval) rows: the latest `/eval` message of each run of X with "
-            "the mask removed, greedy (`iamx eval RUN --mask-removed --deterministic`) or "
+            " X-MR (greedy) / X-MR (eval) rows: one `/eval` message of each run of X with "
+            "the mask removed (of its latest step evaluated, the one with the most episodes), "
+            "greedy (`iamx eval RUN --mask-removed --deterministic`) or "
             "sampled (without `--deterministic`); r_episode, a_*: that evaluation's means over "
             "its episodes, averaged over the runs that have one, with k/n the runs that do (a "
             "run without one is left out, never counted as 0); t_solve / t_first do not apply "
@@ -809,7 +810,7 @@ def runs_csv(metrics: Sequence[RunMetrics], sources: Mapping[str, str] | None = 
     """The raw per-run numbers: one row per run and episode kind, columns `CSV_COLUMNS`.
 
     t_first / t_solve are fractions of total_steps, empty when never; r_episode and a_* are
-    last-10 means, empty without episodes. Rows "mr_greedy" / "mr_eval" (a run's latest greedy /
+    last-10 means, empty without episodes. Rows "mr_greedy" / "mr_eval" (a run's kept greedy /
     sampled mask-removed `/eval`, if it has one) hold that evaluation's episodes and means, no
     t_*, and in `steps` the evaluated checkpoint's step. No wall-clock values, so two sweeps with
     the same seeds give identical files. Rows follow the given run order, "train" before "mr".

@@ -1,4 +1,4 @@
-"""`iamx eval` results in the report: latest /eval per kind, greedy and sampled MR rows, counts."""
+"""`iamx eval` results in the report: the /eval kept per kind, greedy and sampled MR rows."""
 
 import csv
 import io
@@ -6,7 +6,7 @@ import io
 import pytest
 
 from iamx.report import build_report, compute_metrics, load_runs, summary_text
-from iamx.report.metrics import latest_evals, summary_json
+from iamx.report.metrics import kept_evals, summary_json
 from iamx.runlog import read_run_log
 from tests.report.conftest import append_evals, eval_message, series_messages, write_run
 from tests.report.test_report_table import cells
@@ -75,9 +75,36 @@ def test_latest_message_of_each_kind(evaluated):
     assert unevaluated.evals == ()
 
 
+def test_a_short_look_does_not_replace_a_longer_evaluation(results_dir):
+    """Of a run's evaluations of one kind the report keeps the latest step's, with the most
+    episodes, the latest of equals: a user who plays a committed run for 2 games (which
+    `iamx eval` records) leaves its Table 2 as it was; a longer evaluation replaces it."""
+    path = masked_run(results_dir, 1)
+    final = eval_message(400, [5, 7, 9, 11])  # the grid's final evaluation, 4 games
+    append_evals(path, [final, eval_message(400, [0, 0])])  # then a 2-game look
+    kept = summary_json(compute_metrics(read_run_log(path), "s1"))["evals"]
+    assert [(e["episodes"], e["r_episode"]["mean"], e["recorded"]) for e in kept] == [(4, 8.0, 2)]
+    assert (
+        cells(build_report(results_dir, on_warning=None))["on-piam-MR (greedy)", "4x4"]["r_episode"]
+        == "8.00 (1/1 runs evaluated)"
+    )
+    # an earlier checkpoint, however long its evaluation, is not the run's last policy
+    append_evals(path, [eval_message(200, [40] * 8)])
+    assert compute_metrics(read_run_log(path), "s1").evals[0].r_episode == 8.0
+    # the same size again (another seed, say) or a longer one replaces it: the later one wins
+    append_evals(path, [eval_message(400, [1, 1, 1, 1])])
+    assert compute_metrics(read_run_log(path), "s1").evals[0].r_episode == 1.0
+    append_evals(path, [eval_message(400, [2] * 6)])
+    ev = compute_metrics(read_run_log(path), "s1").evals[0]
+    assert (ev.episodes, ev.r_episode, ev.recorded) == (6, 2.0, 5)
+    assert "(kept of 5: latest step, most episodes)" in summary_text(
+        compute_metrics(read_run_log(path), "s1")
+    )
+
+
 def test_foreign_and_old_messages():
     good = {"step": 5, "mask_removed": True, "episodes": 1, "r_episode": {"mean": 3, "std": 0}}
-    evals = latest_evals(
+    evals = kept_evals(
         [
             good,  # no "deterministic": from before it was recorded, so sampled
             {"step": 6, "mask_removed": "yes", "episodes": 1},  # not a boolean: ignored
@@ -145,7 +172,8 @@ def test_summary_shows_evaluations(evaluated):
     loaded = {r.run_id: r.metrics for r in load_runs(evaluated, on_warning=None).runs}
     text = summary_text(loaded["on-piam__4x4__s1"])
     assert (
-        "  eval, mask removed, greedy: 2 episodes, checkpoint at step 400 (latest of 2): "
+        "  eval, mask removed, greedy: 2 episodes, checkpoint at step 400 "
+        "(kept of 2: latest step, most episodes): "
         "r_episode 10.00 ± 1.00, length 200.00 ± 0.00, a_null 4.00 ± 0.00" in text
     )
     assert "  eval, mask removed, sampled: 2 episodes, checkpoint at step 400: r_episode 6.00" in (
