@@ -334,6 +334,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             record=not args.no_record,
         )
         print(result.text())
+    if not args.no_record:
+        # the log may be a committed file: say that it changed, and how to only play
+        print(f"recorded in {run_dir / RUN_LOG} (--no-record: only play)", file=sys.stderr)
     if args.video:
         print(f"wrote {args.video}")
     return EXIT_OK

@@ -65,6 +65,11 @@ def test_a_run_trained_before_the_grid_asked_is_evaluated_not_retrained(tmp_path
     assert evals(run_dir) == []
     # by hand, the greedy half of what the grid will ask: the sweep must not play it again
     assert main(["eval", str(run_dir), "--mask-removed", "--episodes", "3", "--deterministic"]) == 0
+    assert f"recorded in {run_dir / 'run.mcap'} (--no-record: only play)" in capsys.readouterr().err
+    # a look that leaves the log as it was
+    assert main(["eval", str(run_dir), "--mask-removed", "--episodes", "1", "--no-record"]) == 0
+    assert "recorded in" not in capsys.readouterr().err
+    assert evals(run_dir) == [(True, 3)]
     asked = write_grid(tmp_path / "asked.toml", grid_data(episodes=3))
     assert missing_final_evals(run_dir, FinalEval(3)) == ("sampled",)
     assert main(["sweep", str(asked), "--results", str(results), "--dry-run"]) == 0
