@@ -302,7 +302,7 @@ class Trainer:
         ckpt_dir = self.out_dir / CHECKPOINTS
         self.out_dir.mkdir(parents=True, exist_ok=True)
         log_config = {"config": cfg.to_dict(), "env": self.env_record, **self.metadata}
-        resumed_from = None
+        self._resumed_from = None
         extended_from = None
         if (self.out_dir / DONE).exists():
             done_info = json.loads((self.out_dir / DONE).read_text())
@@ -322,7 +322,7 @@ class Trainer:
             _write_json_atomic(self.out_dir / CONFIG, cfg.to_dict())
         if (ckpt_dir / LATEST).exists():
             self.load_state(load_checkpoint(ckpt_dir / LATEST), extending=extended_from is not None)
-            resumed_from = self._resumed_from = self.global_step
+            self._resumed_from = self.global_step
             log = RunLogWriter.resume(
                 self.out_dir / RUN_LOG, step=self.global_step, update=self.update, config=log_config
             )
@@ -344,7 +344,7 @@ class Trainer:
                     "status": "stopped",
                     "global_step": self.global_step,
                     "updates": self.update,
-                    "resumed_from": resumed_from,
+                    "resumed_from": self._resumed_from,
                 }
             save_checkpoint(ckpt_dir / FINAL, self.state_dict())
         self._save_policy()
@@ -355,7 +355,7 @@ class Trainer:
             "status": "done",
             "global_step": self.global_step,
             "updates": self.update,
-            "resumed_from": resumed_from,
+            "resumed_from": self._resumed_from,
             "extended_from": extended_from,
         }
 
