@@ -285,6 +285,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         cpus_per_run=args.cpus_per_run,
         gpus_per_run=args.gpus_per_run,
         dry_run=args.dry_run,
+        only=tuple(p for arg in args.only or () for p in arg.split(",") if p),
     )
     return sweep_main(args.grid, options)
 
@@ -517,6 +518,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpus-per-run", type=float, help="Ray CPUs (and torch threads) per run")
     p.add_argument("--gpus-per-run", type=float, help="Ray GPUs per run (default 0)")
     p.add_argument("--dry-run", action="store_true", help="list the runs and their state")
+    p.add_argument(
+        "--only",
+        action="append",
+        metavar="PATTERNS",
+        help="act only on the runs whose id matches one of these comma-separated globs, e.g. "
+        "'*__s1,*__s2' or 'co-iam__*' (repeatable); the others are left as they are",
+    )
     p.epilog = (
         "Run the same command again to resume: done runs are skipped, interrupted ones continue "
         "from their checkpoints, failed ones are retried. Exit status: 0 all runs done, 1 some "

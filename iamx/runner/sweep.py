@@ -25,6 +25,9 @@ naming the differing settings, because that run's checkpoint and log belong to t
 ``--force`` discards those runs' results and trains them again. Comments and formatting do not
 matter: the expanded run configs are compared, not the files.
 
+``--only`` (SweepOptions.only) narrows a sweep to the runs whose id matches a glob: everything
+above then applies to those runs alone, and the others keep their files and manifest records.
+
 Thread counts: a run keeps the torch thread count it started with (it is written to its
 config.json), so a run resumed under another ``--jobs`` still reproduces an uninterrupted one
 bit for bit on CPU.
@@ -32,6 +35,7 @@ bit for bit on CPU.
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import shutil
@@ -138,6 +142,10 @@ class SweepOptions:
     """Ray GPUs per run (ray only; default 0)."""
     dry_run: bool = False
     """List the runs and their state; change nothing."""
+    only: tuple[str, ...] = ()
+    """Run-id glob patterns (``*__s2``, ``co-iam__*``): the sweep acts only on the runs that
+    match one, as if the grid held no others; the rest keep their files and manifest records.
+    Empty: every run. This is how a long study runs in its own order of priority."""
     ray_max_retries: int = 3
     """Ray re-runs of a task whose worker died (not a flag: a sweep rarely needs another)."""
     live: bool | None = None
@@ -190,6 +198,30 @@ class SweepResult:
         if self.interrupted:
             return EXIT_INTERRUPTED
         return EXIT_OK if len(self.done) == self.total else EXIT_FAILED
+
+
+def select_runs(runs: list[RunSpec], patterns: tuple[str, ...]) -> list[RunSpec]:
+    """The runs whose id matches one of the glob patterns (all of them if there are none), in
+    the grid's order. A pattern that matches no run is refused: it is a typo, or a run the grid
+    does not have, and a sweep that silently does nothing would look like a finished one."""
+    if not patterns:
+        return runs
+    ids = [spec.run_id for spec in runs]
+    unmatched = [p for p in patterns if not any(fnmatch.fnmatchcase(i, p) for i in ids)]
+    if unmatched:
+        shown = ", ".join(ids[:6]) + (f", … ({len(ids)} runs)" if len(ids) > 6 else "")
+        raise SweepError(
+            f"--only {', '.join(unmatched)}: matches none of the grid's runs. Run ids read "
+            f"ALGORITHM__MAP__sSEED, e.g. {shown}; patterns are globs ('*__s2', 'co-iam__*')"
+        )
+    return [spec for spec in runs if any(fnmatch.fnmatchcase(spec.run_id, p) for p in patterns)]
+
+
+def _scope(grid: Grid, runs: list[RunSpec], options: SweepOptions) -> str:
+    """'20 runs', or with --only '10 of 20 runs (--only *__s2)'."""
+    if not options.only:
+        return f"{len(runs)} runs"
+    return f"{len(runs)} of {len(grid.runs())} runs (--only {','.join(options.only)})"
 
 
 # ---- configs on disk -------------------------------------------------------------------------
@@ -310,7 +342,8 @@ def run_sweep(
     stream = stream if stream is not None else sys.stderr
     options.validate()
     grid = load_grid(grid_path)
-    runs = grid.runs()
+    every = grid.runs()
+    runs = select_runs(every, options.only)
     results = results_dir(grid, options)
     if results.exists() and not results.is_dir():
         raise SweepError(f"--results {results}: a file, expected a results directory")
@@ -321,12 +354,15 @@ def run_sweep(
     with make_executor(options) as executor:
         results.mkdir(parents=True, exist_ok=True)
         with ResultsLock(results):
-            manifest = _prepare(grid, runs, results, options, executor, Path(grid_path), stream)
+            manifest = _prepare(
+                grid, every, runs, results, options, executor, Path(grid_path), stream
+            )
             return _execute(grid, runs, results, options, executor, manifest, stream)
 
 
 def _prepare(
     grid: Grid,
+    every: list[RunSpec],
     runs: list[RunSpec],
     results: Path,
     options: SweepOptions,
@@ -335,7 +371,9 @@ def _prepare(
     stream: TextIO,
 ) -> Manifest:
     """Refuse changed configs (unless --force), then write grid.toml, config.json files and the
-    manifest, reconciled with what is on disk."""
+    manifest, reconciled with what is on disk. `runs` are the runs this sweep acts on (--only),
+    `every` all of the grid's: the manifest names every one (reports count a grid's progress
+    from it), but the files of runs outside `runs` are left alone."""
     changed = _changed_runs(grid, runs, results)
     if changed and not options.force:
         raise ConfigChanged(
@@ -346,6 +384,10 @@ def _prepare(
             "results and train them again."
         )
     manifest = Manifest.load(results / MANIFEST, grid.name)
+    for spec in every:  # in the grid's order
+        # RUNNING: its sweep died (we hold the lock now), so it was interrupted
+        if spec.run_id not in manifest or manifest.get(spec.run_id).state == RunState.RUNNING:
+            manifest.set(spec.run_id, save=False, state=RunState.PENDING)
     for rid in changed:  # --force: these start from scratch
         shutil.rmtree(results / rid, ignore_errors=True)
         manifest.set(rid, save=False, state=RunState.PENDING, attempts=0, error=None)
@@ -364,9 +406,8 @@ def _prepare(
         if _finished(run_dir):
             if record.state != RunState.DONE:
                 manifest.set(spec.run_id, save=False, state=RunState.DONE, error=None)
-        elif record.state in (RunState.RUNNING, RunState.DONE) or spec.run_id not in manifest:
-            # RUNNING: its sweep died (we hold the lock now), so it was interrupted;
-            # DONE without final.pt: its files were removed. Either way: to (re)start.
+        elif record.state == RunState.DONE:
+            # DONE without final.pt: its files were removed, so it is to start again
             manifest.set(spec.run_id, save=False, state=RunState.PENDING)
     manifest.save()
     return manifest
@@ -398,8 +439,8 @@ def _execute(
     to_train = sum(manifest.get(rid).state != RunState.DONE for rid in queue)
     evals = f", {len(queue) - to_train} to evaluate" if len(queue) > to_train else ""
     print(
-        f"sweep {grid.name}: {len(runs)} runs, {counts[RunState.DONE]} done, {to_train} to "
-        f"run{evals} -> {results}\n  executor: {executor.describe()}",
+        f"sweep {grid.name}: {_scope(grid, runs, options)}, {counts[RunState.DONE]} done, "
+        f"{to_train} to run{evals} -> {results}\n  executor: {executor.describe()}",
         file=stream,
         flush=True,
     )
@@ -575,7 +616,7 @@ def _dry_run(
     manifest = Manifest.load(results / MANIFEST, grid.name) if results.exists() else None
     holder = is_locked(results) if results.exists() else None
     where = str(results) if results.exists() else f"{results} (no results yet)"
-    print(f"grid {grid.name}: {len(runs)} runs -> {where}", file=out)
+    print(f"grid {grid.name}: {_scope(grid, runs, options)} -> {where}", file=out)
     if grid.description:
         print(f"  {grid.description}", file=out)
     if holder:

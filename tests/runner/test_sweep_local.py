@@ -357,3 +357,37 @@ def test_only_runs_with_results_count_as_changed(tmp_path):
     changed = _changed_runs(grid, grid.runs(), tmp_path / "results")
     # torch_threads is the sweep's choice, not the grid's: not a change
     assert changed == {"on-piam__4x4__s1": {"total_steps": (99, 512)}}
+
+
+def test_only_narrows_the_sweep_and_the_rest_follow_later(tmp_path, capsys, tiny_reference):
+    """--only trains the matching runs and leaves the others untouched; the plain sweep after it
+    trains the rest, and every metric is what one uninterrupted sweep gives."""
+    grid = write_grid(tmp_path / "tiny.toml", TINY)
+    results = tmp_path / "results"
+    on, pen = tiny_run_ids()
+
+    # a pattern matching no run: refused before anything is written, naming the run ids
+    rc, _, err = sweep_here(capsys, grid, results, "--only", "*__s1,*__s9")
+    assert rc == 2
+    assert "--only *__s9: matches none" in err and on in err and pen in err
+    assert not results.exists()
+
+    rc, out, _ = sweep_here(capsys, grid, results, "--only", "penalty-*", "--dry-run")
+    assert rc == 0 and "1 of 2 runs (--only penalty-*)" in out
+    assert pen in out and on not in out
+
+    rc, _, err = sweep_here(capsys, grid, results, "--only", "penalty-*", "--jobs", "2")
+    assert rc == 0, err
+    assert "1 of 2 runs (--only penalty-*), 0 done, 1 to run" in err
+    assert "[1/1] penalty-0.01__4x4__s1 done" in err and "1/1 runs done" in err
+    assert (results / pen / "done.json").exists()
+    assert not (results / on).exists()  # not even its config.json
+    # the manifest still names every run of the grid, in its order: reports count from it
+    assert list(manifest(results)["runs"]) == [on, pen]
+    assert manifest(results)["runs"][on]["state"] == "pending"
+
+    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "2")
+    assert rc == 0, err
+    assert "2 runs, 1 done, 1 to run" in err and "[2/2] on-piam__4x4__s1 done" in err
+    assert manifest(results)["runs"][pen]["attempts"] == 1  # not trained again
+    assert sweep_metrics(results, [on, pen]) == tiny_reference
