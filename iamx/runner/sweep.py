@@ -217,11 +217,11 @@ def select_runs(runs: list[RunSpec], patterns: tuple[str, ...]) -> list[RunSpec]
     return [spec for spec in runs if any(fnmatch.fnmatchcase(spec.run_id, p) for p in patterns)]
 
 
-def _scope(grid: Grid, runs: list[RunSpec], options: SweepOptions) -> str:
+def _scope(selected: int, total: int, only: tuple[str, ...]) -> str:
     """'20 runs', or with --only '10 of 20 runs (--only *__s2)'."""
-    if not options.only:
-        return f"{len(runs)} runs"
-    return f"{len(runs)} of {len(grid.runs())} runs (--only {','.join(options.only)})"
+    if not only:
+        return f"{total} runs"
+    return f"{selected} of {total} runs (--only {','.join(only)})"
 
 
 # ---- configs on disk -------------------------------------------------------------------------
@@ -344,11 +344,12 @@ def run_sweep(
     grid = load_grid(grid_path)
     every = grid.runs()
     runs = select_runs(every, options.only)
+    scope = _scope(len(runs), len(every), options.only)
     results = results_dir(grid, options)
     if results.exists() and not results.is_dir():
         raise SweepError(f"--results {results}: a file, expected a results directory")
     if options.dry_run:
-        _dry_run(grid, runs, results, options, out if out is not None else sys.stdout)
+        _dry_run(grid, runs, results, options, out if out is not None else sys.stdout, scope)
         return SweepResult(results, len(runs), ())
 
     with make_executor(options) as executor:
@@ -357,7 +358,7 @@ def run_sweep(
             manifest = _prepare(
                 grid, every, runs, results, options, executor, Path(grid_path), stream
             )
-            return _execute(grid, runs, results, options, executor, manifest, stream)
+            return _execute(grid, runs, results, options, executor, manifest, stream, scope)
 
 
 def _prepare(
@@ -421,6 +422,7 @@ def _execute(
     executor: Executor,
     manifest: Manifest,
     stream: TextIO,
+    scope: str,
 ) -> SweepResult:
     t0 = time.monotonic()
     by_id = {spec.run_id: spec for spec in runs}
@@ -439,7 +441,7 @@ def _execute(
     to_train = sum(manifest.get(rid).state != RunState.DONE for rid in queue)
     evals = f", {len(queue) - to_train} to evaluate" if len(queue) > to_train else ""
     print(
-        f"sweep {grid.name}: {_scope(grid, runs, options)}, {counts[RunState.DONE]} done, "
+        f"sweep {grid.name}: {scope}, {counts[RunState.DONE]} done, "
         f"{to_train} to run{evals} -> {results}\n  executor: {executor.describe()}",
         file=stream,
         flush=True,
@@ -610,13 +612,13 @@ def _restore_sigterm(previous: Any) -> None:
 
 
 def _dry_run(
-    grid: Grid, runs: list[RunSpec], results: Path, options: SweepOptions, out: TextIO
+    grid: Grid, runs: list[RunSpec], results: Path, options: SweepOptions, out: TextIO, scope: str
 ) -> None:
     """Print every run and its state; read only (takes no lock, writes nothing)."""
     manifest = Manifest.load(results / MANIFEST, grid.name) if results.exists() else None
     holder = is_locked(results) if results.exists() else None
     where = str(results) if results.exists() else f"{results} (no results yet)"
-    print(f"grid {grid.name}: {_scope(grid, runs, options)} -> {where}", file=out)
+    print(f"grid {grid.name}: {scope} -> {where}", file=out)
     if grid.description:
         print(f"  {grid.description}", file=out)
     if holder:
