@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -152,6 +154,52 @@ def _grid_cell(
     return chosen[0].config.to_dict(), grid.final_eval
 
 
+class _StopOnSignal:
+    """While training: the first SIGINT (Ctrl-C) or SIGTERM (`kill`, a scheduler's preemption,
+    a sweep stopping) lets the update in progress finish and `Trainer.run` write its checkpoint
+    there, so that no finished update is lost (the periodic checkpoint alone loses up to
+    checkpoint_interval - 1 of them). A second signal stops at once, as without this."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __call__(self) -> bool:
+        return self.signum is not None
+
+    def __enter__(self) -> _StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)  # type: ignore[arg-type]
+        self._previous = {}
+
+    def _handle(self, signum: int, frame: object) -> None:
+        name = signal.Signals(signum).name
+        if self.signum is not None:
+            self.__exit__()
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            signal.raise_signal(signum)  # the default action: end now
+            return
+        self.signum = signum
+        # os.write, not print: a handler that prints while the progress bar writes to the same
+        # stream can hit the buffered writer's reentrancy check.
+        note = (
+            f"iamx train: {name}: stopping after the update in progress, with a checkpoint "
+            f"there ({name} again: stop now)\n"
+        )
+        try:
+            os.write(sys.stderr.fileno(), note.encode())
+        except (OSError, ValueError, AttributeError):  # stderr closed or not a file
+            pass
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -230,9 +278,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
     )
     bar.n = trainer.global_step
     try:
-        result = trainer.run()
+        with _StopOnSignal() as stop:
+            result = trainer.run(stop=stop)
     finally:
         bar.close()
+    if stop.signum is not None and result["status"] == "stopped":
+        name = signal.Signals(stop.signum).name
+        print(
+            f"{args.out}: stopped by {name} at step {result['global_step']} (update "
+            f"{result['updates']}), checkpoint written; run the same command to resume"
+        )
+        return 128 + stop.signum  # the shell's convention for "ended by this signal"
     if result["status"] == "already done":
         print(f"{args.out}: already trained ({result['global_step']} steps); nothing to do")
     else:

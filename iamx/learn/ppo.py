@@ -293,11 +293,14 @@ class Trainer:
         return obs, reward, done, info
 
     # ---- the loop ---------------------------------------------------------------------------
-    def run(self, max_updates: int | None = None) -> dict[str, Any]:
+    def run(
+        self, max_updates: int | None = None, *, stop: Callable[[], bool] | None = None
+    ) -> dict[str, Any]:
         """Train to `total_steps` (or continue a checkpointed run); returns a short summary.
 
-        `max_updates` stops after that many updates of this call, as an interrupted run would
-        (its checkpoint is written; the run is not finished)."""
+        `max_updates` stops after that many updates of this call, and `stop` (asked after each
+        update) as soon as it returns True: either way the checkpoint is written at the update
+        reached, so that stopping loses nothing; the run is not finished ("stopped")."""
         cfg = self.cfg
         ckpt_dir = self.out_dir / CHECKPOINTS
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -331,15 +334,19 @@ class Trainer:
                 _write_json_atomic(self.out_dir / CONFIG, cfg.to_dict())
         else:
             log = RunLogWriter(self.out_dir / RUN_LOG, config=log_config, overwrite=True)
-        stop = cfg.num_updates if max_updates is None else self.update + max_updates
+        last = cfg.num_updates if max_updates is None else self.update + max_updates
+        saved = (ckpt_dir / LATEST).exists()  # does the checkpoint hold self.update's state?
         with log:
-            while self.update < min(stop, cfg.num_updates):
+            while self.update < min(last, cfg.num_updates):
                 self._one_update(log)
-                done = self.update >= cfg.num_updates
-                if done or self.update % cfg.checkpoint_interval == 0:
+                saved = self.update >= cfg.num_updates or self.update % cfg.checkpoint_interval == 0
+                if saved:
                     save_checkpoint(ckpt_dir / LATEST, self.state_dict())
+                if stop is not None and stop():
+                    break
             if self.update < cfg.num_updates:
-                save_checkpoint(ckpt_dir / LATEST, self.state_dict())
+                if not saved:
+                    save_checkpoint(ckpt_dir / LATEST, self.state_dict())
                 return {
                     "status": "stopped",
                     "global_step": self.global_step,

@@ -54,6 +54,9 @@ __all__ = [
 EXECUTORS = ("local", "ray")
 TRAIN_LOG = "train.log"
 TRAIN_MODULE = "iamx"  # python -m iamx: the `iamx` command, with this interpreter
+#: How long a stopping sweep waits for its runs to finish their update and checkpoint (one
+#: 24x24 update, MR evaluation included, took about 20 s on a busy 2-core laptop).
+STOP_GRACE_S = 60.0
 _WRAPPER = Path(__file__).with_name("_die_with_parent.py")
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
@@ -229,6 +232,11 @@ def _spawn(job: TrainJob, cmd: list[str], executor: str) -> subprocess.Popen[byt
             stdout=log,
             stderr=subprocess.STDOUT,
             env=child_env(job.threads),
+            # Local runs get their own session, so that a Ctrl-C in the terminal reaches only the
+            # sweep, which then stops each run once (SIGTERM: finish the update, checkpoint);
+            # the terminal's SIGINT on top would be a second signal and stop them at once.
+            # They still die with the sweep (PR_SET_PDEATHSIG, `_die_with_parent`).
+            start_new_session=executor == "local",
         )
     finally:
         log.close()  # the child has its own copy of the descriptor
@@ -289,19 +297,28 @@ class LocalExecutor(Executor):
         return len(self._procs)
 
     def shutdown(self) -> None:
-        # SIGTERM first (Python's default action ends the run at once; its checkpoint and the
-        # log's resume truncation make that safe), SIGKILL whatever is still there after 10 s.
+        # SIGTERM first: `iamx train` finishes the update in progress and checkpoints there.
+        # SIGKILL whatever is still there after STOP_GRACE_S, or at a second Ctrl-C / SIGTERM
+        # of the sweep; the checkpoint and the log's resume truncation make that safe too
+        # (it loses the updates since the last periodic checkpoint, never a metric).
         for proc, _ in self._procs.values():
             if proc.poll() is None:
                 proc.terminate()
-        deadline = time.monotonic() + 10
-        for proc, _ in self._procs.values():
-            try:
-                proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        self._procs.clear()
+        deadline = time.monotonic() + STOP_GRACE_S
+        try:
+            for proc, _ in self._procs.values():
+                try:
+                    proc.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+        except BaseException:  # the user's second Ctrl-C (or SIGTERM) while we wait: stop now
+            pass
+        finally:
+            for proc, _ in self._procs.values():
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+            self._procs.clear()
 
 
 # ---- Ray: one remote task per attempt ---------------------------------------------------------

@@ -510,6 +510,11 @@ def _execute(
             display.refresh(manifest.counts(by_id)[RunState.DONE], sum(steps.values()), progress)
     except (KeyboardInterrupt, _Terminated):
         interrupted = True
+        if running and executor.name == "local":  # Ray's shutdown kills its workers
+            display.event(
+                f"stopping: {len(running)} run(s) finish the update in progress and checkpoint "
+                "(Ctrl-C again: stop them now, losing the updates since their last checkpoint)"
+            )
         executor.shutdown()
         for rid in running:
             manifest.set(rid, save=False, state=RunState.PENDING, finished=now_iso())

@@ -189,7 +189,7 @@ def test_bad_config_names_valid_keys():
         preset_config("papr")
 
 
-def _train_cmd(out, steps):
+def _train_cmd(out, steps, *sets):
     return [
         sys.executable,
         "-m",
@@ -220,7 +220,67 @@ def _train_cmd(out, steps):
         "checkpoint_interval=2",
         "--set",
         "mr_num_envs=2",
+        *(a for s in sets for a in ("--set", s)),  # later --set wins
     ]
+
+
+def _wait_for_update(out, update, timeout=240):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            if json.loads((out / "progress.json").read_text())["update"] >= update:
+                return
+        except (FileNotFoundError, json.JSONDecodeError):
+            pass
+        time.sleep(0.02)
+    raise AssertionError(f"{out}: update {update} not reached in {timeout} s")
+
+
+def test_stop_writes_the_checkpoint_of_the_update_it_stopped_at(tmp_path):
+    cfg = tiny(total_steps=64 * 6)  # 6 updates of 64 steps, checkpoint_interval 10
+    assert cfg.num_updates == 6 and cfg.checkpoint_interval > 6
+    Trainer(cfg, tmp_path / "whole").run()
+    trainer = Trainer(cfg, tmp_path / "stopped")
+    result = trainer.run(stop=lambda: trainer.update >= 3)
+    assert result["status"] == "stopped" and result["updates"] == 3
+    assert load_checkpoint(tmp_path / "stopped" / "checkpoints" / "latest.pt")["update"] == 3
+    assert len(messages(tmp_path / "stopped", "/update")) == 3
+    assert Trainer(cfg, tmp_path / "stopped").run()["resumed_from"] == 3 * 64
+    for topic in ("/episode/train", "/episode/mr", "/update"):
+        assert messages(tmp_path / "stopped", topic) == messages(tmp_path / "whole", topic)
+
+
+@pytest.mark.slow
+def test_sigterm_stops_train_after_its_update_and_a_second_one_at_once(tmp_path):
+    # A scheduler's preemption: with checkpoints every 1000 updates, only the graceful stop
+    # can keep the updates trained so far.
+    steps, every = 128 * 10, "checkpoint_interval=1000"
+    subprocess.run(_train_cmd(tmp_path / "whole", steps, every), check=True, timeout=300)
+    out = tmp_path / "preempted run"
+    proc = subprocess.Popen(_train_cmd(out, steps, every), stdout=subprocess.PIPE, text=True)
+    _wait_for_update(out, 2)
+    proc.send_signal(signal.SIGTERM)
+    stdout, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, stdout
+    reached = load_checkpoint(out / "checkpoints" / "latest.pt")["update"]
+    assert 2 <= reached < 10 and len(messages(out, "/update")) == reached
+    assert f"stopped by SIGTERM at step {reached * 128} (update {reached})" in stdout
+
+    # Resumed, then SIGTERM twice: the second ends it at once, the checkpoint stays readable.
+    proc = subprocess.Popen(_train_cmd(out, steps, every), stderr=subprocess.PIPE, text=True)
+    _wait_for_update(out, reached + 1)
+    proc.send_signal(signal.SIGTERM)
+    for line in proc.stderr:
+        if "stopping after the update in progress" in line:
+            break
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode in (-signal.SIGTERM, 128 + signal.SIGTERM)  # or the update ended
+    assert load_checkpoint(out / "checkpoints" / "latest.pt")["update"] >= reached
+
+    subprocess.run(_train_cmd(out, steps, every), check=True, timeout=300)
+    for topic in ("/episode/train", "/episode/mr", "/update"):
+        assert messages(out, topic) == messages(tmp_path / "whole", topic), topic
 
 
 @pytest.mark.slow

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from iamx.learn.checkpoint import load_checkpoint
 from iamx.runlog import read_run_log
 from tests.runner.conftest import (
     TINY,
@@ -119,3 +120,44 @@ def test_sigkilled_sweep_resumes_to_identical_metrics(tmp_path, capsys, tiny_ref
     if moment == "mid-run":
         # at least one run continued from its checkpoint (rather than starting over)
         assert any(read_run_log(results / rid / "run.mcap").resumes for rid in ids)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_each_run_at_its_update_with_a_checkpoint(tmp_path, capsys, tiny_reference):
+    # Checkpoints only at the end: whatever is kept at the stop, the stop itself wrote.
+    grid = write_grid(
+        tmp_path / "tiny.toml", {**TINY, "train": {**TINY["train"], "checkpoint_interval": 1000}}
+    )
+    results = tmp_path / "results"
+    sweep = subprocess.Popen(
+        sweep_argv(grid, results, "--jobs", "2"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a terminal's Ctrl-C goes to the sweep's process group only
+    )
+    try:
+        wait_for(lambda: _max_update(results) >= 1 or sweep.poll() is not None, 120, "update 1")
+        assert sweep.poll() is None, "the sweep finished before the Ctrl-C"
+        os.killpg(sweep.pid, signal.SIGINT)
+        _, err = sweep.communicate(timeout=120)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+            sweep.wait()
+    assert sweep.returncode == 130, err
+    assert "stopping: " in err and "interrupted after" in err
+    assert_no_orphans(str(results))
+    kept = 0
+    for rid in tiny_run_ids():
+        run = results / rid
+        if (run / "done.json").exists() or not (run / "run.mcap").exists():
+            continue  # finished before the Ctrl-C reached it, or never started
+        logged = len(read_run_log(run / "run.mcap").updates)
+        assert load_checkpoint(run / "checkpoints" / "latest.pt")["update"] == logged >= 1, rid
+        kept += 1
+    assert kept, "no run was stopped part-way"
+
+    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "2")
+    assert rc == 0, err
+    assert sweep_metrics(results, tiny_run_ids()) == tiny_reference
