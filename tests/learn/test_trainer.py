@@ -290,14 +290,7 @@ def test_sigkill_then_resume_continues_without_gap_or_duplicate(tmp_path, kill_a
     subprocess.run(_train_cmd(tmp_path / "whole", steps), check=True, timeout=300)
     out = tmp_path / "killed run"
     proc = subprocess.Popen(_train_cmd(out, steps))
-    deadline = time.time() + 240
-    while time.time() < deadline:
-        try:
-            if json.loads((out / "progress.json").read_text())["update"] >= kill_after_update:
-                break
-        except (FileNotFoundError, json.JSONDecodeError):
-            pass
-        time.sleep(0.02)
+    _wait_for_update(out, kill_after_update)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (out / "checkpoints" / "final.pt").exists()
