@@ -302,6 +302,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(
             f"{args.out}: trained {result['global_step']} steps, {result['updates']} updates{note}"
         )
+    if final_eval is not None and stop.signum is not None:  # it came during the last update
+        name = signal.Signals(stop.signum).name
+        print(f"{args.out}: stopped by {name} before its final evaluation; run again to play it")
+        return 128 + stop.signum
     if final_eval is not None:
         from iamx.learn.evaluate import run_final_evals
 
