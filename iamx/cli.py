@@ -282,10 +282,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
             result = trainer.run(stop=stop)
     finally:
         bar.close()
-    if stop.signum is not None and result["status"] == "stopped":
-        name = signal.Signals(stop.signum).name
+    stopped_by = None if stop.signum is None else signal.Signals(stop.signum).name
+    if stopped_by is not None and result["status"] == "stopped":
         print(
-            f"{args.out}: stopped by {name} at step {result['global_step']} (update "
+            f"{args.out}: stopped by {stopped_by} at step {result['global_step']} (update "
             f"{result['updates']}), checkpoint written; run the same command to resume"
         )
         return 128 + stop.signum  # the shell's convention for "ended by this signal"
@@ -302,9 +302,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(
             f"{args.out}: trained {result['global_step']} steps, {result['updates']} updates{note}"
         )
-    if final_eval is not None and stop.signum is not None:  # it came during the last update
-        name = signal.Signals(stop.signum).name
-        print(f"{args.out}: stopped by {name} before its final evaluation; run again to play it")
+    if final_eval is not None and stopped_by is not None:  # it came during the last update
+        print(
+            f"{args.out}: stopped by {stopped_by} before its final evaluation; run again to play it"
+        )
         return 128 + stop.signum
     if final_eval is not None:
         from iamx.learn.evaluate import run_final_evals

@@ -307,11 +307,8 @@ class LocalExecutor(Executor):
         deadline = time.monotonic() + STOP_GRACE_S
         try:
             for proc, _ in self._procs.values():
-                try:
-                    proc.wait(max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
-        except BaseException:  # the user's second Ctrl-C (or SIGTERM) while we wait: stop now
+                proc.wait(max(0.0, deadline - time.monotonic()))
+        except BaseException:  # past the grace (TimeoutExpired), or a second Ctrl-C / SIGTERM
             pass
         finally:
             for proc, _ in self._procs.values():

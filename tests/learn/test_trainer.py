@@ -1,12 +1,10 @@
 """The PPO loop end to end: every variant on every map, logs, checkpoints, resume, schedule."""
 
-import json
 import os
 import pickle
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +16,8 @@ from iamx.learn.checkpoint import CheckpointError, load_checkpoint
 from iamx.learn.config import ConfigError, preset_config
 from iamx.learn.ppo import Trainer
 from iamx.runlog import read_run_log
+from iamx.runner.progress import read_progress
+from tests.runner.conftest import wait_for
 
 TIMING = {"sps", "rollout_s", "update_s", "mr_s"}
 TINY = dict(num_steps=64, num_minibatches=2, update_epochs=1, mr_steps=32, mr_num_envs=2)
@@ -225,15 +225,11 @@ def _train_cmd(out, steps, *sets):
 
 
 def _wait_for_update(out, update, timeout=240):
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            if json.loads((out / "progress.json").read_text())["update"] >= update:
-                return
-        except (FileNotFoundError, json.JSONDecodeError):
-            pass
-        time.sleep(0.02)
-    raise AssertionError(f"{out}: update {update} not reached in {timeout} s")
+    def reached():
+        p = read_progress(out)
+        return p is not None and p.update >= update
+
+    wait_for(reached, timeout, f"{out} to reach update {update}")
 
 
 def test_stop_writes_the_checkpoint_of_the_update_it_stopped_at(tmp_path):
