@@ -235,7 +235,7 @@ def env_warnings(metrics: Sequence[RunMetrics]) -> list[str]:
             continue
         parts = "; ".join(
             f"{kind}, solve {_threshold(solve)}, first {_threshold(first)}: "
-            f"{len(ids)} runs (e.g. {ids[0]!r})"
+            f"{_runs(len(ids))} (e.g. {ids[0]!r})"
             for (kind, solve, first), ids in variants.items()
         )
         out.append(
@@ -469,11 +469,15 @@ def grid_progress_markdown(progress: Sequence[GridProgress]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _runs(n: int) -> str:
+    return "1 run" if n == 1 else f"{n} runs"
+
+
 def _folders_line(loaded: LoadResult) -> str:
     counts = {label: 0 for label, _ in loaded.folders}
     for run in loaded.runs:
         counts[run.source] += 1
-    return ", ".join(f"`{label}` ({n} runs)" for label, n in counts.items())
+    return ", ".join(f"`{label}` ({_runs(n)})" for label, n in counts.items())
 
 
 def report_markdown(
@@ -520,7 +524,7 @@ def report_markdown(
         else "per environment on raw returns, never pooled across environments (normalize: none)"
     )
     lines += [
-        f"{len(metrics)} runs ({partial} partial), {len(loaded.skipped)} skipped{where}. "
+        f"{_runs(len(metrics))} ({partial} partial), {len(loaded.skipped)} skipped{where}. "
         f"Mode: {mode}. IQM: {iqm}.",
         "",
     ]

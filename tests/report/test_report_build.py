@@ -43,7 +43,7 @@ def test_corrupt_logs_are_warned_and_skipped(results_dir):
     assert all(w.startswith("skipping run") for w in warnings)
     assert "'noise'" in warnings[1] and "not an MCAP file" in warnings[1]
     assert "'magic only'" in warnings[0] and "/run/config" in warnings[0]
-    assert "1 runs (0 partial), 2 skipped" in md
+    assert "1 run (0 partial), 2 skipped" in md
     assert "| on-piam | 4x4 |" in md
     skipped = md.split("## Skipped runs\n", 1)[1]
     assert "- `magic only`: run log has no /run/config message" in skipped
@@ -76,7 +76,7 @@ def test_truncated_log_is_used_and_marked_partial(results_dir):
     runs = md.split("## Runs\n", 1)[1]
     assert "| on-piam__4x4__s2 | on-piam | 4x4 | 2 | 200 / 1000 | 2 | 2 | (partial) " in runs
     assert "| on-piam__4x4__s1 | on-piam | 4x4 | 1 | 400 / 1000 | 4 | 8 | complete |" in runs
-    assert "1 runs (1 partial)" not in md and "2 runs (1 partial)" in md
+    assert "1 run (1 partial)" not in md and "2 runs (1 partial)" in md
 
 
 def check_png(path):

@@ -360,7 +360,7 @@ def test_runs_of_one_env_with_different_thresholds_are_warned(taxi, tmp_path):
     assert len(warnings) == 1
     assert warnings[0].startswith("runs of environment 'Taxi-v4' differ in kind or thresholds")
     assert "gymnasium, solve 8, first none: 4 runs" in warnings[0]
-    assert "gymnasium, solve 9, first none: 1 runs" in warnings[0]
+    assert "gymnasium, solve 9, first none: 1 run" in warnings[0]
     quiet = []
     load_results(taxi, on_warning=quiet.append)
     assert quiet == []
