@@ -432,6 +432,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _compare_warning(message: str) -> None:
+    print(f"iamx compare: warning: {message}", file=sys.stderr)
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from iamx.report.build import check_output_file, check_results_dirs, load_runs
     from iamx.report.compare import compare_markdown
@@ -449,7 +453,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     folders = check_results_dirs(args.results_dirs, require_runs=True, unique_run_ids=False)
     groups = []
     for label, folder in folders:
-        loaded = load_runs(folder, paper_compat=args.paper_compat)
+        loaded = load_runs(folder, paper_compat=args.paper_compat, on_warning=_compare_warning)
         groups.append((label, [r.metrics for r in loaded.runs]))
     text = compare_markdown(groups)
     if args.out is None:

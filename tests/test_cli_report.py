@@ -353,6 +353,18 @@ def test_compare_two_folders(folders, tmp_path, capsys):
     assert capsys.readouterr().out == f"wrote {out}\n"
 
 
+def test_compare_reads_a_partial_log_and_says_so_as_compare(folders, tmp_path, capsys):
+    small, _ = folders
+    twin = tmp_path / "fast" / "paper-4x4"
+    path = run(twin, "on-piam", "4x4", 1, [45.0] * 5, mr=4.0)
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])  # a run still training
+    assert main(["compare", str(small), str(twin)]) == 0
+    captured = capsys.readouterr()
+    assert "iamx compare: warning: run 'on-piam__4x4__s1' has a partial log" in captured.err
+    assert "iamx report" not in captured.err
+    assert "| on-piam | 4x4 |" in captured.out
+
+
 # ------------------------------------------------------------------------------------------------
 # bad input
 
