@@ -5,7 +5,7 @@ import pytest
 from iamx.cli import main
 from iamx.report import load_runs
 from iamx.report.compare import compare_markdown, mean_difference_ci
-from tests.report.conftest import series_messages, write_run
+from tests.report.conftest import append_evals, eval_message, series_messages, write_run
 
 TOTAL = 1200
 
@@ -54,6 +54,29 @@ def test_compare_table(tmp_path):
     assert table["on-piam-MR"][-1] == "+0.00 [-2.00, +2.00]"
     assert table["penalty-0.1"][2:4] == ["–", "–"] and table["penalty-0.1"][-1] == "–"
     assert "fast − paper" in md
+
+
+def test_compare_has_the_greedy_and_sampled_evaluation_rows(tmp_path):
+    paper = write_folder(tmp_path / "paper", {1: 40, 2: 42}, {1: 5, 2: 7})
+    probe = write_folder(tmp_path / "probe", {1: 33, 2: 34}, {1: 5, 2: 7})
+    for seed, greedy in ((1, 0.0), (2, 2.0)):
+        append_evals(paper / f"on-piam__4x4__s{seed}" / "run.mcap", [eval_message(TOTAL, [greedy])])
+    append_evals(  # the probe's seed 1 has both evaluations, its seed 2 none
+        probe / "on-piam__4x4__s1" / "run.mcap",
+        [eval_message(TOTAL, [30.0, 34.0]), eval_message(TOTAL, [9.0], deterministic=False)],
+    )
+    groups = [(p.name, [r.metrics for r in load_runs(p).runs]) for p in (paper, probe)]
+    table = rows(compare_markdown(groups))
+    greedy = table["on-piam-MR (greedy)"]
+    assert greedy[2:] == [
+        "1.00 ± 1.41 (2/2 runs evaluated)",
+        "–",
+        "32.00 (1/2 runs evaluated)",
+        "–",
+    ] + ["+31.00"]
+    sampled = table["on-piam-MR (eval)"]  # only the probe has one: no difference to show
+    assert sampled[2:] == ["–", "–", "9.00 (1/2 runs evaluated)", "–", "–"]
+    assert list(table) == ["on-piam", "on-piam-MR", "on-piam-MR (greedy)", "on-piam-MR (eval)"]
 
 
 def test_cli_writes_the_comparison_and_refuses_one_folder(tmp_path, capsys):
