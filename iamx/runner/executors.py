@@ -29,6 +29,7 @@ import subprocess
 import sys
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -297,25 +298,31 @@ class LocalExecutor(Executor):
         return len(self._procs)
 
     def shutdown(self) -> None:
-        # SIGTERM first: `iamx train` finishes the update in progress and checkpoints there.
-        # SIGKILL whatever is still there after STOP_GRACE_S, or at a second Ctrl-C / SIGTERM
-        # of the sweep; the checkpoint and the log's resume truncation make that safe too
-        # (it loses the updates since the last periodic checkpoint, never a metric).
-        for proc, _ in self._procs.values():
+        stop_processes([proc for proc, _ in self._procs.values()])
+        self._procs.clear()
+
+
+def stop_processes(procs: Sequence[subprocess.Popen[bytes]]) -> None:
+    """Stop train processes the way a stopped sweep does, locally or inside a Ray task.
+
+    SIGTERM first: `iamx train` finishes the update in progress and checkpoints there. SIGKILL
+    whatever is still there after STOP_GRACE_S, or at a second Ctrl-C / SIGTERM of the sweep;
+    the checkpoint and the log's resume truncation make that safe too (it loses the updates
+    since the last periodic checkpoint, never a metric)."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    try:
+        for proc in procs:
+            proc.wait(max(0.0, deadline - time.monotonic()))
+    except BaseException:  # past the grace (TimeoutExpired), or a second Ctrl-C / SIGTERM
+        pass
+    finally:
+        for proc in procs:
             if proc.poll() is None:
-                proc.terminate()
-        deadline = time.monotonic() + STOP_GRACE_S
-        try:
-            for proc, _ in self._procs.values():
-                proc.wait(max(0.0, deadline - time.monotonic()))
-        except BaseException:  # past the grace (TimeoutExpired), or a second Ctrl-C / SIGTERM
-            pass
-        finally:
-            for proc, _ in self._procs.values():
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
-            self._procs.clear()
+                proc.kill()
+                proc.wait()
 
 
 # ---- Ray: one remote task per attempt ---------------------------------------------------------
@@ -330,7 +337,15 @@ def _ray_train_task(job: TrainJob) -> JobOutcome:
     """
     t0 = time.monotonic()
     proc = _spawn(job, train_command(job, parent_pid=os.getpid()), "ray")
-    returncode = proc.wait()
+    try:
+        # Polled rather than proc.wait(): a stopping sweep's ray.cancel interrupts this thread
+        # with a simulated SIGINT (_thread.interrupt_main), which does not wake a blocked
+        # waitpid, only the next bytecode.
+        while (returncode := proc.poll()) is None:
+            time.sleep(0.2)
+    except KeyboardInterrupt:  # the sweep is stopping: let the run checkpoint its update
+        stop_processes([proc])
+        raise
     return JobOutcome(job.run_id, returncode, None, socket.gethostname(), time.monotonic() - t0)
 
 
@@ -483,12 +498,27 @@ class RayExecutor(Executor):
         return len(self._refs)
 
     def shutdown(self) -> None:
-        # force=True kills the workers; their train processes die with them (PDEATHSIG).
-        for ref in self._refs:
+        # A plain cancel interrupts each running task, which stops its train process as a local
+        # sweep does (`stop_processes`: finish the update, checkpoint) and ends; a pending task
+        # is dropped. Whatever is still running after the grace, or at a second Ctrl-C, is
+        # cancelled with force=True: that kills its worker, and the train process dies with it
+        # (PDEATHSIG).
+        refs = list(self._refs)
+        try:
+            self._cancel(refs, force=False)
+            if refs:
+                self._ray.wait(refs, num_returns=len(refs), timeout=STOP_GRACE_S + 10)
+        except BaseException:  # a second Ctrl-C / SIGTERM: stop them now
+            pass
+        finally:
+            self._cancel(refs, force=True)  # a task that has ended is left as it is
+            self._refs.clear()
+            if self._ray.is_initialized():
+                self._ray.shutdown()
+
+    def _cancel(self, refs: Sequence[Any], *, force: bool) -> None:
+        for ref in refs:
             try:
-                self._ray.cancel(ref, force=True)
+                self._ray.cancel(ref, force=force)
             except Exception:  # already finished, or the cluster is gone: nothing to stop
                 pass
-        self._refs.clear()
-        if self._ray.is_initialized():
-            self._ray.shutdown()

@@ -510,7 +510,7 @@ def _execute(
             display.refresh(manifest.counts(by_id)[RunState.DONE], sum(steps.values()), progress)
     except (KeyboardInterrupt, _Terminated):
         interrupted = True
-        if running and executor.name == "local":  # Ray's shutdown kills its workers
+        if running:
             display.event(
                 f"stopping: {len(running)} run(s) finish the update in progress and checkpoint "
                 "(Ctrl-C again: stop them now, losing the updates since their last checkpoint)"

@@ -27,6 +27,9 @@ from pathlib import Path
 
 import pytest
 
+from iamx.learn.checkpoint import load_checkpoint
+from iamx.runlog import read_run_log
+from iamx.runner.progress import read_progress
 from tests.runner.conftest import (
     TINY,
     manifest,
@@ -194,6 +197,57 @@ def test_ray_run_survives_killed_worker_and_killed_train_process(
     assert (results / a / "train.log").read_text().count("=== iamx sweep: attempt") == 2
     assert not _train_alive(killed[a])  # died with its worker
     assert sweep_metrics(results, [a, b]) == tiny_reference
+
+
+def test_stopped_ray_sweep_stops_each_run_at_its_update_with_a_checkpoint(
+    tmp_path, ray_cluster, tiny_reference
+):
+    """Ctrl-C reaches the Ray tasks as a plain ray.cancel; each passes the stop on to its train
+    process, which checkpoints the update it was in (as a local sweep's runs do)."""
+    # Checkpoints only at the end: whatever is kept at the stop, the stop itself wrote.
+    tiny = {**TINY, "train": {**TINY["train"], "checkpoint_interval": 1000}}
+    grid = write_grid(tmp_path / "tiny.toml", tiny)
+    results = tmp_path / "results"
+    ids = tiny_run_ids()
+
+    def update_of(rid: str) -> int:
+        progress = read_progress(results / rid)
+        return 0 if progress is None else progress.update
+
+    sweep = subprocess.Popen(
+        sweep_argv(grid, results, *_ray_args(ray_cluster)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ray_cluster.env,
+        start_new_session=True,  # the Ctrl-C reaches the sweep only
+    )
+    try:
+        wait_for(lambda: max(map(update_of, ids)) >= 1 or sweep.poll() is not None, 240, "update 1")
+        assert sweep.poll() is None, "the sweep finished before the Ctrl-C"
+        os.kill(sweep.pid, signal.SIGINT)
+        _, err = sweep.communicate(timeout=180)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+            sweep.wait()
+    assert sweep.returncode == 130, err
+    assert "stopping: " in err and "interrupted after" in err
+    wait_for(lambda: not train_pids(str(results)), 30, "the runs to end")
+    kept = 0
+    for rid in ids:
+        run = results / rid
+        if (run / "done.json").exists() or not (run / "run.mcap").exists():
+            continue  # finished before the stop reached it, or never started
+        logged = len(read_run_log(run / "run.mcap").updates)
+        assert load_checkpoint(run / "checkpoints" / "latest.pt")["update"] == logged >= 1, rid
+        assert "stopped by SIGTERM" in (run / "train.log").read_text(), rid
+        kept += 1
+    assert kept, "no run was stopped part-way"
+
+    proc = run_sweep_cli(grid, results, *_ray_args(ray_cluster), env=ray_cluster.env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert sweep_metrics(results, ids) == tiny_reference
 
 
 def _train_alive(pid: int) -> bool:
