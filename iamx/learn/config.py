@@ -79,6 +79,11 @@ class TrainConfig:
     """paper: SPEC B.1 per map, with the 16x16 quirk (penalty/none variants get another trunk);
     paper-masked / paper-penalty: one of the two study trunks for every variant; shared: one
     trunk with policy and value heads (one optimiser)."""
+    trunk: str | None = None
+    """A named convolutional trunk (`iamx.learn.networks.TRUNKS`) for every variant on every map,
+    in place of the one `arch` picks by map size: to probe the network, e.g. 16x16 with the 24x24
+    trunk (`conv3-pool2-conv2-pool2`). Absent: `arch` picks (the study). Image observations
+    only; `arch` still says separate or shared."""
 
     # -- masking-removed evaluation --------------------------------------------------------------
     mr_eval: bool = True
@@ -146,7 +151,7 @@ class TrainConfig:
         they hold their defaults, so that a study run's config.json stays exactly as
         committed (and `from_dict` restores the defaults)."""
         data = dataclasses.asdict(self)
-        for name in ENV_FIELDS:
+        for name in ADDED_FIELDS:
             if data[name] == _DEFAULTS[name]:
                 del data[name]
         return data
@@ -189,6 +194,15 @@ class TrainConfig:
             "mr_num_envs",
             "checkpoint_interval",
         )
+        if self.trunk is not None:
+            from iamx.learn.networks import TRUNKS  # torch: as get_variant below
+
+            if self.trunk not in TRUNKS:
+                close = difflib.get_close_matches(self.trunk, list(TRUNKS), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ConfigError(
+                    f"{where}: trunk must be one of {', '.join(TRUNKS)}, got {self.trunk!r}{hint}"
+                )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{where}: {name} must be >= 1, got {getattr(self, name)}")
@@ -251,6 +265,7 @@ def _check_type(where: str, key: str, value: Any, annotation: str) -> None:
         "float": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
         "bool": lambda v: isinstance(v, bool),
         "str": lambda v: isinstance(v, str),
+        "str | None": lambda v: v is None or isinstance(v, str),
         "float | None": lambda v: (
             v is None or (isinstance(v, int | float) and not isinstance(v, bool))
         ),
@@ -319,8 +334,8 @@ def preset_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
     return TrainConfig.from_dict({**PRESETS[preset], "preset": preset, **overrides})
 
 
-#: Fields of the environment axis, added after the study's runs (see `TrainConfig.to_dict`).
-ENV_FIELDS = (
+#: Fields added after the study's runs, mostly of the environment axis (see `TrainConfig.to_dict`).
+ADDED_FIELDS = (
     "env_kwargs",
     "mask_source",
     "solve_threshold",
@@ -329,6 +344,7 @@ ENV_FIELDS = (
     "mlp_hidden",
     "mlp_layers",
     "clip_value",
+    "trunk",
 )
 _DEFAULTS = dataclasses.asdict(TrainConfig())
 

@@ -225,12 +225,22 @@ class Trainer:
         channels; flat observations: an MLP."""
         cfg, desc = self.cfg, self.desc
         if desc.kind == "microrts":
-            return networks_for(self.variant, desc.map_hw, cfg.arch)
+            return networks_for(self.variant, desc.map_hw, cfg.arch, cfg.trunk)
         if desc.obs_kind == "image":
             h, w, c = desc.obs_shape
             arch = self.variant.paper_arch if cfg.arch in ("paper", "shared") else cfg.arch
             return make_networks(
-                (h, w), arch, shared=cfg.arch == "shared", in_channels=c, nvec=desc.nvec
+                (h, w),
+                arch,
+                shared=cfg.arch == "shared",
+                trunk=cfg.trunk,
+                in_channels=c,
+                nvec=desc.nvec,
+            )
+        if cfg.trunk is not None:
+            raise ValueError(
+                f"trunk {cfg.trunk!r} is a convolutional trunk, for image observations; "
+                f"{desc.name} has flat ones (an MLP: mlp_hidden, mlp_layers)"
             )
         return MLPActorCritic(
             desc.obs_shape[0],

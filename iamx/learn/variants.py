@@ -275,20 +275,24 @@ NETWORK_SETTINGS: tuple[str, ...] = ("paper", "paper-masked", "paper-penalty", "
 
 
 def networks_for(
-    variant: Variant, map_name_or_hw: str | tuple[int, int], setting: str = "paper"
+    variant: Variant,
+    map_name_or_hw: str | tuple[int, int],
+    setting: str = "paper",
+    trunk: str | None = None,
 ) -> ActorCritic:
     """The networks a variant trains with on a map, under a network setting.
 
     ``paper``: the variant's study architecture (``variant.paper_arch``, with the 16x16 quirk);
     ``paper-masked`` / ``paper-penalty``: that table for every variant (removes the confound);
-    ``shared``: one trunk (the variant's paper trunk) with policy and value heads.
+    ``shared``: one trunk (the variant's paper trunk) with policy and value heads. ``trunk``
+    (a name from ``TRUNKS``) replaces the trunk the setting would pick, for every variant.
     """
     if setting == "paper":
-        return make_networks(map_name_or_hw, variant.paper_arch)
+        return make_networks(map_name_or_hw, variant.paper_arch, trunk=trunk)
     if setting == "shared":
-        return make_networks(map_name_or_hw, variant.paper_arch, shared=True)
+        return make_networks(map_name_or_hw, variant.paper_arch, shared=True, trunk=trunk)
     if setting in (Arch.PAPER_MASKED.value, Arch.PAPER_PENALTY.value):
-        return make_networks(map_name_or_hw, Arch(setting))
+        return make_networks(map_name_or_hw, Arch(setting), trunk=trunk)
     close = difflib.get_close_matches(setting, NETWORK_SETTINGS, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     raise ValueError(

@@ -559,17 +559,17 @@ def _check_buildable(
     network (an MLP or a conv trunk for its observation) is chosen when the run starts."""
     from iamx.learn.variants import get_variant, networks_for
 
-    seen: set[tuple[str, str, str]] = set()
+    seen: set[tuple[str, str, str, str | None]] = set()
     for spec in runs:
         cfg = spec.config
         hw = map_hw[cfg.map]
-        key = (cfg.algo, cfg.map, cfg.arch)
+        key = (cfg.algo, cfg.map, cfg.arch, cfg.trunk)
         if hw is None or key in seen:
             continue
         seen.add(key)
         try:
             variant = get_variant(cfg.algo)
-            networks_for(variant, hw, cfg.arch)
+            networks_for(variant, hw, cfg.arch, cfg.trunk)
             if cfg.ent_coef is None:
                 variant.ent_coef(hw)
         except ValueError as e:

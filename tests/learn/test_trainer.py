@@ -189,6 +189,23 @@ def test_bad_config_names_valid_keys():
         preset_config("papr")
 
 
+def test_trunk_option_is_checked_and_trains_with_that_trunk(tmp_path):
+    with pytest.raises(
+        ConfigError, match=r"trunk must be one of conv2, .* \(did you mean 'conv3-pool2-conv3'\?\)"
+    ):
+        preset_config("paper", trunk="conv3-pol2-conv3")
+    assert "trunk" not in tiny().to_dict()  # a study run's config.json is as it was
+    trainer = Trainer(
+        tiny("penalty-0.01", "10x10", trunk="conv3-pool2-conv3", mr_eval=False), tmp_path
+    )
+    assert trainer.model.trunk_name == "conv3-pool2-conv3"  # 10x10's study trunk: conv3-conv3
+    assert trainer.run()["status"] == "done"
+    (config,) = messages(tmp_path, "/run/config")
+    assert config["config"]["trunk"] == "conv3-pool2-conv3"
+    with pytest.raises(ValueError, match="for image observations; Taxi-v4 has flat ones"):
+        Trainer(preset_config("paper", map="Taxi-v4", trunk="conv2"), tmp_path / "taxi")
+
+
 def _train_cmd(out, steps, *sets):
     return [
         sys.executable,

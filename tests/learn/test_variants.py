@@ -275,3 +275,16 @@ def test_networks_for_applies_the_16x16_quirk_only_under_the_paper_setting():
     assert shared.shared and shared.trunk_name == "conv3-pool2-conv3"
     with pytest.raises(ValueError, match="did you mean 'shared'"):
         networks_for(on, "4x4", "shard")
+
+
+def test_a_named_trunk_replaces_the_one_each_setting_picks_for_every_variant():
+    # 16x16 with the 24x24 trunk: 16 -> conv3 14 -> pool 7 -> conv2 6 -> pool 3, 32·3·3
+    for algo in ("on-piam", "penalty-0.1"):
+        for setting in ("paper", "paper-masked", "shared"):
+            nets = networks_for(get_variant(algo), "16x16", setting, "conv3-pool2-conv2-pool2")
+            assert nets.trunk_name == "conv3-pool2-conv2-pool2", (algo, setting)
+            assert nets.shared == (setting == "shared")
+    nets = networks_for(get_variant("on-piam"), "16x16", "paper", "conv3-pool2-conv2-pool2")
+    assert nets.policy_net.trunk.out_features == 32 * 3 * 3
+    with pytest.raises(ValueError, match="large enough"):  # pools 4x4 away
+        networks_for(get_variant("on-piam"), "4x4", "paper", "conv3-pool2-conv2-pool2")

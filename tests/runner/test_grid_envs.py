@@ -14,7 +14,7 @@ import numba
 import pytest
 
 from iamx.cli import main
-from iamx.learn.config import ENV_FIELDS, preset_config
+from iamx.learn.config import ADDED_FIELDS, preset_config
 from iamx.runner.grid import (
     ENV_TABLE_KEYS,
     EnvEntry,
@@ -76,7 +76,7 @@ def test_env_strings_give_sources_and_run_ids():
     via_maps = parse_grid({**BASE, "algorithms": ["off-piam"], "maps": ["4x4"]}).runs()[0]
     assert (via_maps.run_id, via_maps.config) == (runs[0].run_id, runs[0].config)
     # string entries set no environment field: the configs stay study-shaped
-    assert all(k not in r.config.to_dict() for r in runs for k in ENV_FIELDS)
+    assert all(k not in r.config.to_dict() for r in runs for k in ADDED_FIELDS)
 
 
 def test_inline_table_sets_the_runs_env_fields():
@@ -438,14 +438,14 @@ def test_microrts_validation_compiles_and_steps_nothing(monkeypatch):
 def test_config_changes_treats_absent_keys_as_defaults():
     cfg = preset_config("fast", algo="off-piam", map="4x4", seed=1, total_steps=150_000)
     saved = cfg.to_dict()
-    assert not set(ENV_FIELDS) & set(saved)  # what a study run's config.json holds
+    assert not set(ADDED_FIELDS) & set(saved)  # what a study run's config.json holds
     assert config_changes(saved, cfg, ignore_threads=True) == {}
     # a field added to iamx after the run was saved (here: one the file lacks) is no change
     older = {k: v for k, v in saved.items() if k not in ("mr_num_envs", "norm_obs")}
     assert config_changes(older, cfg, ignore_threads=True) == {}
     # a file written with every field, defaults included, is no change either
     full = dataclasses.asdict(cfg)
-    assert set(ENV_FIELDS) <= set(full)
+    assert set(ADDED_FIELDS) <= set(full)
     assert config_changes(full, cfg, ignore_threads=True) == {}
     # a grid that now sets a new field away from its default is a change, from the default
     wider = cfg.replace(mlp_hidden=128, env_kwargs={"max_steps": 50})
@@ -478,7 +478,7 @@ def test_changed_runs_ignores_keys_missing_from_old_results(tmp_path):
         run_dir.mkdir(parents=True)
         (run_dir / "run.mcap").write_bytes(b"")
         old = spec.config.to_dict()
-        for key in ("mr_num_envs", *ENV_FIELDS):  # as written before these fields existed
+        for key in ("mr_num_envs", *ADDED_FIELDS):  # as written before these fields existed
             old.pop(key, None)
         (run_dir / "config.json").write_text(json.dumps(old))
     assert _changed_runs(grid, grid.runs(), results) == {}
