@@ -242,6 +242,20 @@ def test_experiment_grids():
     # the 4x4 rerun trains the same 20 configs as the 4x4 column, into its own folder
     rerun = {r.run_id: r.config for r in grids["paper-4x4-rerun"].runs()}
     assert rerun == {r.run_id: r.config for r in grids["paper-4x4"].runs()}
+    # the probes of the 24x24 plateau: paper-16x16's masked runs (seeds 1-2), changed in the
+    # network alone
+    col16 = {r.run_id: r.config for r in grids["paper-16x16"].runs()}
+    for stem, change in (
+        ("trunk-16x16-pooled", {"arch": "paper-penalty"}),
+        ("trunk-16x16-24x24trunk", {"trunk": "conv3-pool2-conv2-pool2"}),
+    ):
+        probe = {r.run_id: r.config for r in grids[stem].runs()}
+        assert len(probe) == 6 and probe == {
+            rid: c.replace(**change)
+            for rid, c in col16.items()
+            if c.algo in ("on-piam", "off-piam", "co-iam") and c.seed in (1, 2)
+        }, stem
+        assert grids[stem].final_eval == FinalEval(20, ("sampled", "greedy")), stem
     huang = grids["huang2020"]
     assert huang.algorithms == (
         "on-piam", "co-iam", "penalty-0", "penalty-0.01", "penalty-0.1", "penalty-1"
