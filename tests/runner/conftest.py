@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from iamx.learn.checkpoint import load_checkpoint
 from iamx.runlog import read_run_log
 
 # 2 runs x 4 updates of 512 steps; checkpoints every 2 updates, so a kill at update 1 or 3 has
@@ -155,6 +157,48 @@ def assert_no_orphans(marker: str, timeout: float = 10.0) -> None:
         wait_for(lambda: not train_pids(marker), timeout, "train processes to die")
     except AssertionError:
         raise AssertionError(f"orphan train processes remain: {train_pids(marker)}") from None
+
+
+def ctrl_c_after_first_update(
+    sweep: subprocess.Popen[str], results: Path, *, group: bool, timeout: float
+) -> str:
+    """Send a background sweep of the tiny grid a Ctrl-C (SIGINT, to its process group if
+    `group`) once one of its runs has logged an update; it must stop as interrupted (exit 130,
+    its "stopping:" line). Returns its stderr."""
+    from iamx.runner.progress import read_progress
+
+    def updated() -> bool:
+        progress = [read_progress(results / rid) for rid in tiny_run_ids()]
+        return any(p is not None and p.update >= 1 for p in progress) or sweep.poll() is not None
+
+    try:
+        wait_for(updated, timeout, "update 1")
+        assert sweep.poll() is None, "the sweep finished before the Ctrl-C"
+        (os.killpg if group else os.kill)(sweep.pid, signal.SIGINT)
+        _, err = sweep.communicate(timeout=timeout)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+            sweep.wait()
+    assert sweep.returncode == 130, err
+    assert "stopping: " in err and "interrupted after" in err
+    return err
+
+
+def assert_stopped_runs_checkpointed_their_update(results: Path) -> None:
+    """After a sweep's graceful stop: each tiny run that had started and not finished was
+    stopped by the sweep's SIGTERM and checkpointed the update it was in (the last one its log
+    holds), and there is at least one such run."""
+    kept = 0
+    for rid in tiny_run_ids():
+        run = results / rid
+        if (run / "done.json").exists() or not (run / "run.mcap").exists():
+            continue  # finished before the stop reached it, or never started
+        logged = len(read_run_log(run / "run.mcap").updates)
+        assert load_checkpoint(run / "checkpoints" / "latest.pt")["update"] == logged >= 1, rid
+        assert "stopped by SIGTERM" in (run / "train.log").read_text(), rid
+        kept += 1
+    assert kept, "no run was stopped part-way"
 
 
 def tiny_run_ids() -> list[str]:

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import pytest
 
-from iamx.learn.checkpoint import load_checkpoint
 from iamx.runlog import read_run_log
 from tests.runner.conftest import (
     TINY,
     assert_no_orphans,
+    assert_stopped_runs_checkpointed_their_update,
+    ctrl_c_after_first_update,
     manifest,
     sweep_argv,
     sweep_here,
@@ -136,27 +137,9 @@ def test_ctrl_c_stops_each_run_at_its_update_with_a_checkpoint(tmp_path, capsys,
         text=True,
         start_new_session=True,  # a terminal's Ctrl-C goes to the sweep's process group only
     )
-    try:
-        wait_for(lambda: _max_update(results) >= 1 or sweep.poll() is not None, 120, "update 1")
-        assert sweep.poll() is None, "the sweep finished before the Ctrl-C"
-        os.killpg(sweep.pid, signal.SIGINT)
-        _, err = sweep.communicate(timeout=120)
-    finally:
-        if sweep.poll() is None:
-            sweep.kill()
-            sweep.wait()
-    assert sweep.returncode == 130, err
-    assert "stopping: " in err and "interrupted after" in err
+    ctrl_c_after_first_update(sweep, results, group=True, timeout=120)
     assert_no_orphans(str(results))
-    kept = 0
-    for rid in tiny_run_ids():
-        run = results / rid
-        if (run / "done.json").exists() or not (run / "run.mcap").exists():
-            continue  # finished before the Ctrl-C reached it, or never started
-        logged = len(read_run_log(run / "run.mcap").updates)
-        assert load_checkpoint(run / "checkpoints" / "latest.pt")["update"] == logged >= 1, rid
-        kept += 1
-    assert kept, "no run was stopped part-way"
+    assert_stopped_runs_checkpointed_their_update(results)
 
     rc, _, err = sweep_here(capsys, grid, results, "--jobs", "2")
     assert rc == 0, err

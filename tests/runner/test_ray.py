@@ -27,11 +27,10 @@ from pathlib import Path
 
 import pytest
 
-from iamx.learn.checkpoint import load_checkpoint
-from iamx.runlog import read_run_log
-from iamx.runner.progress import read_progress
 from tests.runner.conftest import (
     TINY,
+    assert_stopped_runs_checkpointed_their_update,
+    ctrl_c_after_first_update,
     manifest,
     parent_of,
     run_sweep_cli,
@@ -129,6 +128,21 @@ def _ray_args(cluster: Cluster) -> tuple[str, ...]:
     return ("--executor", "ray", "--address", cluster.address, "--cpus-per-run", "1")
 
 
+def _start_ray_sweep(
+    grid: Path, results: Path, cluster: Cluster, *, own_session: bool = False
+) -> subprocess.Popen[str]:
+    """A Ray sweep in the background, its stderr kept; `own_session`: a signal sent to it
+    reaches the sweep only."""
+    return subprocess.Popen(
+        sweep_argv(grid, results, *_ray_args(cluster)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cluster.env,
+        start_new_session=own_session,
+    )
+
+
 def test_ray_sweep_matches_local(tmp_path, ray_cluster, tiny_reference):
     grid = write_grid(tmp_path / "tiny.toml", TINY)
     results = tmp_path / "ray results"
@@ -149,13 +163,7 @@ def test_ray_run_survives_killed_worker_and_killed_train_process(
     grid = write_grid(tmp_path / "tiny.toml", TINY)
     results = tmp_path / "results"
     a, b = tiny_run_ids()
-    sweep = subprocess.Popen(
-        sweep_argv(grid, results, *_ray_args(ray_cluster)),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=ray_cluster.env,
-    )
+    sweep = _start_ray_sweep(grid, results, ray_cluster)
     killed: dict[str, int] = {}  # run id -> pid of the train process it had
     try:
 
@@ -209,41 +217,10 @@ def test_stopped_ray_sweep_stops_each_run_at_its_update_with_a_checkpoint(
     grid = write_grid(tmp_path / "tiny.toml", tiny)
     results = tmp_path / "results"
     ids = tiny_run_ids()
-
-    def update_of(rid: str) -> int:
-        progress = read_progress(results / rid)
-        return 0 if progress is None else progress.update
-
-    sweep = subprocess.Popen(
-        sweep_argv(grid, results, *_ray_args(ray_cluster)),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=ray_cluster.env,
-        start_new_session=True,  # the Ctrl-C reaches the sweep only
-    )
-    try:
-        wait_for(lambda: max(map(update_of, ids)) >= 1 or sweep.poll() is not None, 240, "update 1")
-        assert sweep.poll() is None, "the sweep finished before the Ctrl-C"
-        os.kill(sweep.pid, signal.SIGINT)
-        _, err = sweep.communicate(timeout=180)
-    finally:
-        if sweep.poll() is None:
-            sweep.kill()
-            sweep.wait()
-    assert sweep.returncode == 130, err
-    assert "stopping: " in err and "interrupted after" in err
+    sweep = _start_ray_sweep(grid, results, ray_cluster, own_session=True)  # Ctrl-C: sweep only
+    ctrl_c_after_first_update(sweep, results, group=False, timeout=240)
     wait_for(lambda: not train_pids(str(results)), 30, "the runs to end")
-    kept = 0
-    for rid in ids:
-        run = results / rid
-        if (run / "done.json").exists() or not (run / "run.mcap").exists():
-            continue  # finished before the stop reached it, or never started
-        logged = len(read_run_log(run / "run.mcap").updates)
-        assert load_checkpoint(run / "checkpoints" / "latest.pt")["update"] == logged >= 1, rid
-        assert "stopped by SIGTERM" in (run / "train.log").read_text(), rid
-        kept += 1
-    assert kept, "no run was stopped part-way"
+    assert_stopped_runs_checkpointed_their_update(results)
 
     proc = run_sweep_cli(grid, results, *_ray_args(ray_cluster), env=ray_cluster.env, timeout=300)
     assert proc.returncode == 0, proc.stderr
