@@ -194,15 +194,6 @@ class TrainConfig:
             "mr_num_envs",
             "checkpoint_interval",
         )
-        if self.trunk is not None:
-            from iamx.learn.networks import TRUNKS  # torch: as get_variant below
-
-            if self.trunk not in TRUNKS:
-                close = difflib.get_close_matches(self.trunk, list(TRUNKS), n=1)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise ConfigError(
-                    f"{where}: trunk must be one of {', '.join(TRUNKS)}, got {self.trunk!r}{hint}"
-                )
         for name in positive:
             if getattr(self, name) < 1:
                 raise ConfigError(f"{where}: {name} must be >= 1, got {getattr(self, name)}")
@@ -211,6 +202,8 @@ class TrainConfig:
                 f"{where}: num_envs * num_steps = {self.batch_size} is not divisible by "
                 f"num_minibatches = {self.num_minibatches}"
             )
+        from iamx.learn.networks import TRUNKS  # torch, as get_variant below
+
         choices = {
             "mask_mode": ("paper", "exact", "full"),
             "mask_form": ("action-paper", "logit"),
@@ -219,13 +212,19 @@ class TrainConfig:
             "device": ("cpu", "cuda"),
             "mask_source": ("auto", "method", "info", "obs"),
             "vectorization": ("auto", "sync", "async", "vector_entry_point"),
+            "trunk": tuple(TRUNKS),
         }
         for name, allowed in choices.items():
             value = getattr(self, name)
-            if value not in allowed and not (name == "device" and str(value).startswith("cuda:")):
-                raise ConfigError(
-                    f"{where}: {name} must be one of {', '.join(allowed)}, got {value!r}"
-                )
+            if value is None or value in allowed:  # None: the field's default (trunk: by arch)
+                continue
+            if name == "device" and str(value).startswith("cuda:"):
+                continue
+            close = difflib.get_close_matches(str(value), allowed, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(
+                f"{where}: {name} must be one of {', '.join(allowed)}, got {value!r}{hint}"
+            )
         # Every number is range-checked: nan and inf fail every comparison below.
         ranges: dict[str, tuple[Any, str]] = {
             "seed": (lambda v: 0 <= v < 2**32, "an integer in [0, 2**32)"),

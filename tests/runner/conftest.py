@@ -20,6 +20,7 @@ import pytest
 
 from iamx.learn.checkpoint import load_checkpoint
 from iamx.runlog import read_run_log
+from iamx.runner.progress import read_progress
 
 # 2 runs x 4 updates of 512 steps; checkpoints every 2 updates, so a kill at update 1 or 3 has
 # work to redo and a log to truncate.
@@ -159,20 +160,20 @@ def assert_no_orphans(marker: str, timeout: float = 10.0) -> None:
         raise AssertionError(f"orphan train processes remain: {train_pids(marker)}") from None
 
 
+def max_update(results: Path) -> int:
+    """The furthest update any tiny run has reported (0 before the first)."""
+    progress = [read_progress(results / rid) for rid in tiny_run_ids()]
+    return max(0 if p is None else p.update for p in progress)
+
+
 def ctrl_c_after_first_update(
     sweep: subprocess.Popen[str], results: Path, *, group: bool, timeout: float
 ) -> str:
     """Send a background sweep of the tiny grid a Ctrl-C (SIGINT, to its process group if
     `group`) once one of its runs has logged an update; it must stop as interrupted (exit 130,
     its "stopping:" line). Returns its stderr."""
-    from iamx.runner.progress import read_progress
-
-    def updated() -> bool:
-        progress = [read_progress(results / rid) for rid in tiny_run_ids()]
-        return any(p is not None and p.update >= 1 for p in progress) or sweep.poll() is not None
-
     try:
-        wait_for(updated, timeout, "update 1")
+        wait_for(lambda: max_update(results) >= 1 or sweep.poll() is not None, timeout, "update 1")
         assert sweep.poll() is None, "the sweep finished before the Ctrl-C"
         (os.killpg if group else os.kill)(sweep.pid, signal.SIGINT)
         _, err = sweep.communicate(timeout=timeout)

@@ -7,7 +7,6 @@ sweep's train processes with it (PR_SET_PDEATHSIG), and must not leave a stale l
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -22,6 +21,7 @@ from tests.runner.conftest import (
     assert_stopped_runs_checkpointed_their_update,
     ctrl_c_after_first_update,
     manifest,
+    max_update,
     sweep_argv,
     sweep_here,
     sweep_metrics,
@@ -30,13 +30,6 @@ from tests.runner.conftest import (
     wait_for,
     write_grid,
 )
-
-
-def _progress(results, rid):
-    try:
-        return json.loads((results / rid / "progress.json").read_text())["update"]
-    except (OSError, ValueError, KeyError):
-        return 0
 
 
 def _alive(pids):
@@ -51,19 +44,15 @@ def _alive(pids):
     return out
 
 
-def _max_update(results):
-    return max(_progress(results, rid) for rid in tiny_run_ids())
-
-
 # When to kill, as a condition on the results directory. TINY runs 4 updates with checkpoints
 # after updates 2 and 4, so: after update 1 nothing is checkpointed (the run restarts from
 # scratch); during update 3 the log has messages past the checkpoint (truncated on resume);
 # after update 4 a run may be writing or have written its final checkpoint.
 MOMENTS = {
-    "first-progress": lambda r: _max_update(r) >= 1,
-    "mid-run": lambda r: _max_update(r) >= 3,
+    "first-progress": lambda r: max_update(r) >= 1,
+    "mid-run": lambda r: max_update(r) >= 3,
     "near-end": lambda r: (
-        _max_update(r) >= 4
+        max_update(r) >= 4
         or any((r / rid / "checkpoints" / "final.pt").exists() for rid in tiny_run_ids())
     ),
 }
