@@ -17,6 +17,8 @@ counted, or it stops with an error.
 `--timeline` also prints game 0 step by step, one letter per step, and what each game left on
 the map's Resource cells. A count tells how often; the timeline tells when, which is what
 separates a policy that mines slowly from one that mines at full speed and then stops.
+`--piles` prints, per game, the first step at which each mined pile reads at most 15, 10, 5, 4,
+3, 2, 1 and 0: where a policy slows down, in every game, not only game 0.
 """
 
 from __future__ import annotations
@@ -60,6 +62,20 @@ class Census:
     invalid: tuple[int, int, int]  # a_null, a_busy, a_owner over all games
     timeline: str  # game 0, one letter per step (LETTERS, PICKED)
     resources_left: list[list[int]]  # per game, each Resource cell's amount at the last step
+    piles: dict[int, np.ndarray]  # Resource cell -> its amount before each step, (steps, games)
+
+
+# --piles: 4 and 3 are the two sides of the resources plane's last bin edge (SPEC A.7: 0, 1, 2,
+# 3, >= 4), where several of the study's policies slow down or stop.
+LEVELS = (15, 10, 5, 4, 3, 2, 1, 0)
+
+
+def first_steps(amounts: np.ndarray, levels: tuple[int, ...] = LEVELS) -> dict[int, int | None]:
+    """The first step at which a pile's amount (one per step) reads at most each level."""
+    return {
+        level: int(np.argmax(amounts <= level)) if (amounts <= level).any() else None
+        for level in levels
+    }
 
 
 def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic: bool) -> Census:
@@ -76,10 +92,12 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
     timeline: list[str] = []
     left: list[list[int]] = []
     piles = np.flatnonzero(env.raw_observation().reshape(games, 5, -1)[0, 3] == 1)
-    for _ in range(steps):
+    amounts = np.zeros((steps, games, len(piles)), np.int64)
+    for step in range(steps):
         raw = env.raw_observation().reshape(games, 5, -1)  # planes hp, res, owner+1, type+1, act
         # read before stepping: the step that ends a game resets it
         left = raw[:, 1, piles].tolist()
+        amounts[step] = raw[:, 1, piles]
         unit = env.unit_action_masks()
         actions = trainer.act(env, obs, mask_removed=not masked, deterministic=deterministic)
         for g, a in enumerate(actions.cpu().numpy()):
@@ -121,10 +139,11 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
         (null, busy, owner),
         "".join(timeline),
         left,
+        {int(cell): amounts[:, :, i] for i, cell in enumerate(piles)},
     )
 
 
-def format_census(c: Census, *, timeline: bool = False) -> str:
+def format_census(c: Census, *, timeline: bool = False, piles: bool = False) -> str:
     total = c.steps * c.games
     how = "masked, as in training" if c.masked else "mask removed, as in MR"
     pick = "greedy" if c.deterministic else "sampled"
@@ -152,6 +171,20 @@ def format_census(c: Census, *, timeline: bool = False) -> str:
         )
         lines += [f"    {c.timeline[i : i + 50]}" for i in range(0, len(c.timeline), 50)]
         lines.append(f"  left on the Resource cells at the last step, per game: {c.resources_left}")
+    if piles:
+        lines.append(
+            "  first step at which a mined pile reads <= 15, 10, 5, 4, 3, 2, 1, 0 (- never):"
+        )
+        for cell, amounts in c.piles.items():
+            for g in range(c.games):
+                if amounts[-1, g] == amounts[0, g]:
+                    continue  # not mined in this game
+                steps = " ".join(
+                    "-" if s is None else str(s) for s in first_steps(amounts[:, g]).values()
+                )
+                lines.append(
+                    f"    game {g}, pile at cell {cell} ({amounts[0, g]} at the start): {steps}"
+                )
     return "\n".join(lines)
 
 
@@ -165,13 +198,16 @@ def main() -> None:
     parser.add_argument(
         "--timeline", action="store_true", help="also game 0 step by step, and what is left"
     )
+    parser.add_argument(
+        "--piles", action="store_true", help="also when each mined pile reaches 15, 10, ... 0"
+    )
     args = parser.parse_args()
     torch.manual_seed(0)
     for run in args.runs:
         found = census(
             run, args.steps, args.games, masked=args.masked, deterministic=args.deterministic
         )
-        print(format_census(found, timeline=args.timeline))
+        print(format_census(found, timeline=args.timeline, piles=args.piles))
 
 
 if __name__ == "__main__":

@@ -70,3 +70,27 @@ def test_timeline_of_penalty_001_stops_at_the_piles_last_three():
     assert counts == {"MOVE": 33, "HARVEST": 17, "RETURN": 16}
     assert "left on the Resource cells" in census.format_census(c, timeline=True)
     assert "step by step" not in census.format_census(c)
+
+
+def test_piles_give_the_step_each_level_is_first_read():
+    # the same game as above: MOVE HARVEST MOVE RETURN from step 0, so the n-th harvest is
+    # ordered at step 4(n-1)+1 and its pile first reads 20-n before step 4(n-1)+2
+    torch.manual_seed(0)
+    c = census.census(
+        str(RUNS / "penalty-0.01__10x10__s1"), 80, 1, masked=False, deterministic=True
+    )
+    near, far = c.piles.values()  # the unit order of the map: (0,0) first, then (9,9)
+    assert near.shape == (80, 1) and near[0, 0] == 20 and (far == 20).all()
+    assert census.first_steps(near[:, 0]) == {
+        15: 18,
+        10: 38,
+        5: 58,
+        4: 62,
+        3: 66,
+        2: None,
+        1: None,
+        0: None,
+    }
+    text = census.format_census(c, piles=True)
+    assert "game 0, pile at cell 0 (20 at the start): 18 38 58 62 66 - - -" in text
+    assert "cell 99" not in text  # the far pile is not mined, so not listed
