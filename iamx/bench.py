@@ -75,6 +75,7 @@ class TrainBenchResult:
     floor_s: float  # bare forward/backward/optimiser passes of one update
     e2e_steps: int = 0  # steps of the end-to-end run (0: not measured)
     e2e_s: float = 0.0  # its wall time: `iamx train` as a user runs it, start to exit
+    layout: str = "nchw"  # the networks' memory layout (LAYOUTS)
 
     @property
     def e2e_steps_per_second(self) -> float | None:
@@ -89,6 +90,10 @@ class TrainBenchResult:
         return self.batch / self.total_s
 
 
+#: `iamx bench train --layout` names: TrainConfig.channels_last off and on.
+LAYOUTS = {"nchw": False, "channels-last": True}
+
+
 def bench_train(
     map_name: str,
     preset: str = "paper",
@@ -96,13 +101,14 @@ def bench_train(
     updates: int = 2,
     algo: str = "on-piam",
     e2e_updates: int = 0,
+    layout: str = "nchw",
 ) -> TrainBenchResult:
     """Train `updates` + 1 updates of `preset` on `map_name` and time each phase; then time the
     compute floor of one update on the same batch shapes. With `e2e_updates`, also time
     `iamx train` for that many updates as a separate process, from its start to its exit:
     interpreter and torch start-up, the game kernel's compilation (or cache load),
     checkpoints, progress and logging included. That is the figure to plan grids with; the
-    per-phase figures say where the time of one update goes."""
+    per-phase figures say where the time of one update goes. `layout` is one of LAYOUTS."""
     import tempfile
 
     import torch
@@ -117,6 +123,7 @@ def bench_train(
         total_steps=(updates + 1) * probe.batch_size,
         checkpoint_interval=10**6,
         torch_threads=threads,
+        channels_last=LAYOUTS[layout],
     )
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(cfg, tmp)
@@ -126,7 +133,7 @@ def bench_train(
     e2e_steps, e2e_s = 0, 0.0
     if e2e_updates:
         e2e_steps = e2e_updates * cfg.batch_size
-        e2e_s = time_train_command(map_name, preset, algo, threads, e2e_steps)
+        e2e_s = time_train_command(map_name, preset, algo, threads, e2e_steps, layout)
     mean = {k: sum(m[k] for m in msgs) / len(msgs) for k in ("rollout_s", "update_s", "mr_s")}
     total = sum(cfg.batch_size / m["sps"] for m in msgs) / len(msgs)
     other = total - sum(mean.values())
@@ -143,10 +150,13 @@ def bench_train(
         floor,
         e2e_steps,
         e2e_s,
+        layout,
     )
 
 
-def time_train_command(map_name: str, preset: str, algo: str, threads: int, steps: int) -> float:
+def time_train_command(
+    map_name: str, preset: str, algo: str, threads: int, steps: int, layout: str = "nchw"
+) -> float:
     """Wall seconds of `python -m iamx train` for `steps` steps into a fresh folder, as a user
     runs it (default checkpoint interval, progress bar off)."""
     import os
@@ -160,6 +170,7 @@ def time_train_command(map_name: str, preset: str, algo: str, threads: int, step
             sys.executable, "-m", "iamx", "train", "--algo", algo, "--map", map_name,
             "--preset", preset, "--seed", "1", "--steps", str(steps),
             "--threads", str(threads), "--out", f"{tmp}/run", "--quiet",
+            "--set", f"channels_last={str(LAYOUTS[layout]).lower()}",
         ]  # fmt: skip
         start = time.perf_counter()
         subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
@@ -176,6 +187,8 @@ def compute_floor(trainer: Trainer, repeats: int = 1) -> float:
     cfg, model = trainer.cfg, trainer.model
     torch.set_num_threads(cfg.torch_threads or torch.get_num_threads())  # the update's threads
     obs = torch.randn(cfg.minibatch_size, *trainer._net_shape, device=trainer.device)
+    if cfg.channels_last and obs.dim() == 4:  # the layout the update's minibatches have
+        obs = obs.contiguous(memory_format=torch.channels_last)
     optimizers, groups = trainer.optimizers, trainer.param_groups
     best = float("inf")
     for _ in range(repeats):
@@ -198,15 +211,16 @@ def compute_floor(trainer: Trainer, repeats: int = 1) -> float:
 
 def format_train_results(results: list[TrainBenchResult]) -> str:
     lines = [
-        "| map | preset | threads | steps/s end to end | steps/s in the loop | rollout s "
+        "| map | preset | layout | threads | steps/s end to end | steps/s in the loop | rollout s "
         "| MR eval s | update s | other s | compute floor s | update / floor |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results:
         e2e = r.e2e_steps_per_second
         e2e_text = "-" if e2e is None else f"{e2e:,.0f} ({r.e2e_steps:,} steps)"
         lines.append(
-            f"| {r.map} | {r.preset} | {r.threads} | {e2e_text} | {r.steps_per_second:,.0f} | "
+            f"| {r.map} | {r.preset} | {r.layout} | {r.threads} | {e2e_text} | "
+            f"{r.steps_per_second:,.0f} | "
             f"{r.rollout_s:.2f} | {r.mr_s:.2f} | {r.update_s:.2f} | {r.other_s:.2f} | "
             f"{r.floor_s:.2f} | {r.update_s / r.floor_s:.2f} |"
         )

@@ -339,6 +339,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         results=Path(args.results) if args.results else None,
         jobs=args.jobs,
         threads=args.threads,
+        channels_last=args.channels_last,
         retries=args.retries,
         force=args.force,
         executor=args.executor,
@@ -476,18 +477,23 @@ def _cmd_bench_train(args: argparse.Namespace) -> int:
     results = []
     for m in args.map:
         for preset in args.preset:
-            r = bench_train(
-                m,
-                preset,
-                threads=args.threads,
-                updates=args.updates,
-                algo=args.algo,
-                e2e_updates=args.e2e_updates,
-            )
-            results.append(r)
-            e2e = r.e2e_steps_per_second
-            e2e_text = "" if e2e is None else f", {e2e:,.0f} end to end"
-            print(f"  {m} {preset}: {r.steps_per_second:,.0f} steps/s{e2e_text}", file=sys.stderr)
+            for layout in args.layout:  # side by side, one after the other
+                r = bench_train(
+                    m,
+                    preset,
+                    threads=args.threads,
+                    updates=args.updates,
+                    algo=args.algo,
+                    e2e_updates=args.e2e_updates,
+                    layout=layout,
+                )
+                results.append(r)
+                e2e = r.e2e_steps_per_second
+                e2e_text = "" if e2e is None else f", {e2e:,.0f} end to end"
+                print(
+                    f"  {m} {preset} {layout}: {r.steps_per_second:,.0f} steps/s{e2e_text}",
+                    file=sys.stderr,
+                )
     print(format_train_results(results))
     return EXIT_OK
 
@@ -569,6 +575,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         help="torch threads per run (local; default: cores // jobs); a run with a checkpoint "
         "keeps the count it was checkpointed with",
+    )
+    p.add_argument(
+        "--channels-last",
+        action="store_true",
+        help="train new runs with the channels-last memory layout (faster convolutions on large "
+        "maps; iamx bench train --layout measures it); a run with a checkpoint keeps its own",
     )
     p.add_argument(
         "--retries", type=int, default=1, help="extra attempts for a failed run (default 1)"
@@ -704,6 +716,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
     p.add_argument("--updates", type=int, default=2, help="timed updates, after one warm-up")
     p.add_argument("--algo", default="on-piam")
+    p.add_argument(
+        "--layout",
+        nargs="+",
+        choices=["nchw", "channels-last"],  # iamx.bench.LAYOUTS (not imported: it loads the game)
+        default=["nchw"],
+        help="the networks' memory layout (TrainConfig.channels_last); give both to compare "
+        "them side by side (default nchw)",
+    )
     p.add_argument(
         "--e2e-updates",
         type=int,

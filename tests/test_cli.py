@@ -1,5 +1,7 @@
 """The command line's own behaviour: listings, benchmarks' output, exit codes on bad input."""
 
+import pytest
+
 from iamx import __version__
 from iamx.cli import main
 
@@ -31,18 +33,30 @@ def test_bench_env_prints_one_row_per_batch_size(capsys):
 
 def test_bench_train_splits_phases_and_reports_the_floor(capsys):
     args = ["bench", "train", "--map", "4x4", "--updates", "1", "--e2e-updates", "1"]
-    assert main(args) == 0
-    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| 4x4"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[:3] == ["4x4", "paper", "1"]
-    # end to end: one update of `iamx train` in its own process, start-up included, so slower
-    e2e, steps = cells[3].split(" ", 1)
-    assert steps == "(2,048 steps)" and 0 < float(e2e.replace(",", "")) < float(
-        cells[4].replace(",", "")
-    )
-    rollout, mr, update, other, floor, ratio = (float(c) for c in cells[5:])
-    assert rollout > 0 and mr > 0 and update > 0 and floor > 0
-    assert abs(ratio - update / floor) < 0.01 + 0.01 * ratio
+    assert main([*args, "--layout", "nchw", "channels-last"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 4x4")]
+    assert len(rows) == 2  # one per layout, side by side
+    for row, layout in zip(rows, ("nchw", "channels-last"), strict=True):
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[:4] == ["4x4", "paper", layout, "1"]
+        # end to end: one update of `iamx train` in its own process, start-up included, slower
+        e2e, steps = cells[4].split(" ", 1)
+        assert steps == "(2,048 steps)" and 0 < float(e2e.replace(",", "")) < float(
+            cells[5].replace(",", "")
+        )
+        rollout, mr, update, other, floor, ratio = (float(c) for c in cells[6:])
+        assert rollout > 0 and mr > 0 and update > 0 and floor > 0
+        assert abs(ratio - update / floor) < 0.01 + 0.01 * ratio
+
+
+def test_bench_layout_choices_are_the_benchmarks_layouts(capsys):
+    from iamx.bench import LAYOUTS
+
+    # the parser lists them itself (importing iamx.bench would load the game at every start)
+    with pytest.raises(SystemExit) as usage:
+        main(["bench", "train", "--layout", "nhwc"])
+    assert usage.value.code == 2
+    assert f"choose from {', '.join(map(repr, LAYOUTS))}" in capsys.readouterr().err
 
 
 def test_train_rejects_an_unknown_key(tmp_path, capsys):

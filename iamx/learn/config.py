@@ -132,6 +132,14 @@ class TrainConfig:
     """cpu or cuda."""
     torch_threads: int = 0
     """torch intra-op threads; 0 leaves torch's default."""
+    channels_last: bool = False
+    """Convolutional networks hold their weights, and the update its observation batch, in
+    torch's channels-last memory layout. The same arithmetic summed in another order, so the
+    protocol is untouched: on one core here, `paper` trained 1.36x as many steps/s on 24x24 and
+    1.29x on 16x16's pooled penalty trunk, 1.04x with 16x16's unpooled masked trunk and 0.91x
+    on 4x4 (`iamx bench train --layout nchw channels-last`, benchmarks/train.md). Like
+    torch_threads it changes the last bits of the sums, so a run keeps the layout it
+    checkpointed with. No effect on MLPs (flat observations)."""
 
     @property
     def batch_size(self) -> int:
@@ -333,6 +341,10 @@ def preset_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
     return TrainConfig.from_dict({**PRESETS[preset], "preset": preset, **overrides})
 
 
+#: How a run computes, not what: a sweep chooses these per machine (--threads, --channels-last)
+#: unless its grid sets them, and a run keeps the values it checkpointed with.
+MACHINE_FIELDS = ("torch_threads", "channels_last")
+
 #: Fields added after the study's runs, mostly of the environment axis (see `TrainConfig.to_dict`).
 ADDED_FIELDS = (
     "env_kwargs",
@@ -344,6 +356,7 @@ ADDED_FIELDS = (
     "mlp_layers",
     "clip_value",
     "trunk",
+    "channels_last",
 )
 _DEFAULTS = dataclasses.asdict(TrainConfig())
 

@@ -41,7 +41,7 @@ from iamx.learn.checkpoint import (
     save_checkpoint,
 )
 from iamx.learn.checkpoint import set_rng_state as restore_rng_state
-from iamx.learn.config import TrainConfig, config_changes
+from iamx.learn.config import MACHINE_FIELDS, TrainConfig, config_changes
 from iamx.learn.distributions import joint_valid_mass, valid_mass
 from iamx.learn.gae import GAEResult, compute_gae
 from iamx.learn.losses import policy_loss, value_loss
@@ -197,6 +197,8 @@ class Trainer:
 
         # -- networks and optimisers (separate Adam per network in the study) ----------------
         self.model = self._networks().to(self.device)
+        if cfg.channels_last:  # a layout only, for the convolutions' sake (TrainConfig's doc)
+            self.model = self.model.to(memory_format=torch.channels_last)
         groups = self.model.parameter_groups()
         self.optimizers = {
             name: torch.optim.Adam(params, lr=cfg.learning_rate, eps=1e-8)
@@ -383,7 +385,7 @@ class Trainer:
         saved = self._saved_config()
         if saved is None:
             return None  # a run from before config.json was kept: trust done.json
-        diff = config_changes(saved, self.cfg, ignore=("torch_threads",))
+        diff = config_changes(saved, self.cfg, ignore=MACHINE_FIELDS)
         if not diff:
             return None
         old_total = saved.get("total_steps")
@@ -585,6 +587,8 @@ class Trainer:
         cfg, variant = self.cfg, self.variant
         B, mb = cfg.batch_size, cfg.minibatch_size
         b_obs = obs_buf.reshape(B, *obs_buf.shape[2:])
+        if cfg.channels_last and b_obs.dim() == 4:  # minibatches index it and keep its layout
+            b_obs = b_obs.contiguous(memory_format=torch.channels_last)
         K = len(self.nvec)
         b_act = act_buf.reshape(B, K)
         b_logp = logp_buf.permute(1, 0, 2).reshape(K, B)  # (T, K, N) -> (K, T*N), t-major
@@ -805,7 +809,7 @@ def load_policy(run_dir: str | Path, checkpoint: str | None = None) -> Trainer:
     cfg = TrainConfig.from_dict(state["config"])
     run_cfg = _run_config(run_dir)
     if run_cfg is not None:
-        how_it_ran = ("torch_threads", "total_steps", "device")  # not which run it is
+        how_it_ran = (*MACHINE_FIELDS, "total_steps", "device")  # not which run it is
         diff = sorted(config_changes(run_cfg, cfg, ignore=how_it_ran))
         if diff:
             raise CheckpointError(

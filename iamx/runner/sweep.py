@@ -49,7 +49,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-from iamx.learn.config import TrainConfig
+from iamx.learn.config import MACHINE_FIELDS, TrainConfig
 from iamx.learn.config import config_changes as learn_config_changes
 from iamx.learn.final_eval import (
     DONE_MARKER,
@@ -128,6 +128,9 @@ class SweepOptions:
     threads: int | None = None
     """torch threads per run (local only; default cores // jobs). New runs only: a run that
     has started keeps the count in its config.json, since results depend on it."""
+    channels_last: bool = False
+    """Train new runs with `TrainConfig.channels_last` (a faster memory layout for the
+    convolutions on large maps); like `threads`, a run that has checkpointed keeps its own."""
     retries: int = 1
     """Extra attempts per sweep for a run that fails."""
     force: bool = False
@@ -238,16 +241,16 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 
 def config_changes(
-    old: dict[str, Any], new: TrainConfig, *, ignore_threads: bool
+    old: dict[str, Any], new: TrainConfig, *, ignore: tuple[str, ...] = MACHINE_FIELDS
 ) -> dict[str, tuple[Any, Any]]:
     """Fields whose value differs between a run's saved config.json and the grid's config.
 
-    ``torch_threads`` is ignored unless the grid sets it: the sweep chooses it per machine, and a
-    run keeps the one it started with. A TrainConfig field absent from the saved file holds its
-    default there (a field added to iamx after the run was written, or one that `to_dict` leaves
-    out at its default, is no change); a key that is no longer a field reads ``<absent>``.
+    The `ignore` fields (by default MACHINE_FIELDS; the sweep passes those its grid does not
+    set) are not compared. A TrainConfig field absent from the saved file holds its default
+    there (a field added to iamx after the run was written, or one that `to_dict` leaves out
+    at its default, is no change); a key that is no longer a field reads ``<absent>``.
     """
-    return learn_config_changes(old, new, ignore=("torch_threads",) if ignore_threads else ())
+    return learn_config_changes(old, new, ignore=ignore)
 
 
 def _changed_runs(
@@ -255,7 +258,7 @@ def _changed_runs(
 ) -> dict[str, dict[str, tuple[Any, Any]]]:
     """Runs that have results (a log or a checkpoint) made with another config than the
     grid's, with their differing fields."""
-    ignore_threads = "torch_threads" not in grid.train
+    ignore = tuple(name for name in MACHINE_FIELDS if name not in grid.train)
     out = {}
     for spec in runs:
         run_dir = results / spec.run_id
@@ -263,7 +266,7 @@ def _changed_runs(
             continue  # never started: nothing belongs to its old config; it is rewritten
         old = _read_json(run_dir / CONFIG)
         if old is not None:
-            diff = config_changes(old, spec.config, ignore_threads=ignore_threads)
+            diff = config_changes(old, spec.config, ignore=ignore)
             if diff:
                 out[spec.run_id] = diff
     return out
@@ -281,25 +284,31 @@ def _describe_changes(changed: dict[str, dict[str, tuple[Any, Any]]]) -> str:
     return "\n".join(lines)
 
 
-def _config_with_threads(spec: RunSpec, grid: Grid, results: Path, threads: int) -> TrainConfig:
-    """The config a run trains with: the grid's, with the run's thread count.
+def _config_for_machine(
+    spec: RunSpec, grid: Grid, results: Path, machine: dict[str, Any]
+) -> TrainConfig:
+    """The config a run trains with: the grid's, with this sweep's MACHINE_FIELDS values
+    (`machine`) for those the grid does not set.
 
-    A run with a checkpoint keeps the count in its config.json: the checkpoint resumes only
-    under the config it was made with, and the thread count is part of it (it changes the
+    A run with a checkpoint keeps the values in its config.json: the checkpoint resumes only
+    under the config it was made with, and both fields are part of it (they change the
     floating-point sums, so an interrupted run continues exactly as if never stopped). So does a
     finished run, whose committed config.json must not change. Every other run gets this
-    executor's count, also one whose config.json an earlier sweep wrote (every sweep writes all
+    sweep's values, also one whose config.json an earlier sweep wrote (every sweep writes all
     of them) but which never checkpointed, or lost its checkpoint on a fresh machine: it starts
     from scratch anyway.
     """
-    if "torch_threads" in grid.train:
-        return spec.config
     run_dir = results / spec.run_id
-    old = _read_json(run_dir / CONFIG)
-    saved = old.get("torch_threads") if old else None
+    old = _read_json(run_dir / CONFIG) or {}
     bound = _finished(run_dir) or (run_dir / LATEST_CHECKPOINT).exists()
-    keep = saved if bound and isinstance(saved, int) and saved > 0 else threads
-    return spec.config.replace(torch_threads=keep)
+    chosen = {}
+    for name, value in machine.items():
+        if name in grid.train:
+            continue
+        saved = old.get(name, getattr(TrainConfig(), name))  # absent: the field's default
+        valid = saved > 0 if name == "torch_threads" else isinstance(saved, bool)
+        chosen[name] = saved if bound and isinstance(saved, type(value)) and valid else value
+    return spec.config.replace(**chosen)
 
 
 # ---- the sweep -------------------------------------------------------------------------------
@@ -395,11 +404,11 @@ def _prepare(
         print(f"--force: discarded the results of {rid} (config changed)", file=stream)
 
     write_bytes_atomic(results / GRID_COPY, grid_path.read_bytes())
-    threads = executor.threads_per_run()
+    machine = {"torch_threads": executor.threads_per_run(), "channels_last": options.channels_last}
     for spec in runs:
         run_dir = results / spec.run_id
         run_dir.mkdir(exist_ok=True)
-        cfg = _config_with_threads(spec, grid, results, threads)
+        cfg = _config_for_machine(spec, grid, results, machine)
         text = json.dumps(cfg.to_dict(), indent=2) + "\n"
         if _read_json(run_dir / CONFIG) != cfg.to_dict():
             write_text_atomic(run_dir / CONFIG, text)
@@ -442,7 +451,8 @@ def _execute(
     evals = f", {len(queue) - to_train} to evaluate" if len(queue) > to_train else ""
     print(
         f"sweep {grid.name}: {scope}, {counts[RunState.DONE]} done, "
-        f"{to_train} to run{evals} -> {results}\n  executor: {executor.describe()}",
+        f"{to_train} to run{evals} -> {results}\n  executor: {executor.describe()}"
+        + (", channels-last layout for new runs" if options.channels_last else ""),
         file=stream,
         flush=True,
     )

@@ -329,3 +329,33 @@ def test_finished_run_without_checkpoints_is_not_retrained(tmp_path):
     result = Trainer(tiny(), tmp_path).run()
     assert result["status"] == "already done" and result["global_step"] == 128
     assert (tmp_path / "run.mcap").read_bytes() == before
+
+
+def test_channels_last_is_a_layout_only_and_resumes_exactly(tmp_path):
+    assert "channels_last" not in tiny().to_dict()  # a study run's config.json is as it was
+    cfg = tiny(map="10x10", total_steps=64 * 4, channels_last=True)
+    trainer = Trainer(cfg, tmp_path / "whole")
+    conv = trainer.model.policy_net.trunk.layers[0].weight
+    assert conv.dim() == 4 and conv.is_contiguous(memory_format=torch.channels_last)
+    assert not conv.is_contiguous()  # not the default layout: the option took effect
+    trainer.run()
+    # the same arithmetic summed in another order: the first update's metrics agree with the
+    # default layout's to rounding (bit for bit is not asked: the order of the sums differs)
+    Trainer(cfg.replace(channels_last=False), tmp_path / "nchw").run()
+    first, nchw = (
+        messages(tmp_path / "whole", "/update")[0],
+        messages(tmp_path / "nchw", "/update")[0],
+    )
+    for key in ("policy_loss", "value_loss", "entropy", "approx_kl"):
+        assert first[key] == pytest.approx(nchw[key], rel=1e-3, abs=1e-6), key
+    # stopped after update 2 and resumed: exactly the uninterrupted run
+    stopped = Trainer(cfg, tmp_path / "resumed")
+    assert stopped.run(stop=lambda: stopped.update >= 2)["status"] == "stopped"
+    assert Trainer(cfg, tmp_path / "resumed").run()["status"] == "done"
+    for topic in ("/episode/train", "/episode/mr", "/update"):
+        assert messages(tmp_path / "resumed", topic) == messages(tmp_path / "whole", topic)
+    # its checkpoint resumes only under its own layout, as under its own thread count
+    with pytest.raises(ValueError, match="channels_last"):
+        Trainer(cfg.replace(channels_last=False), tmp_path / "resumed").load_state(
+            load_checkpoint(tmp_path / "resumed" / "checkpoints" / "final.pt")
+        )

@@ -439,34 +439,35 @@ def test_config_changes_treats_absent_keys_as_defaults():
     cfg = preset_config("fast", algo="off-piam", map="4x4", seed=1, total_steps=150_000)
     saved = cfg.to_dict()
     assert not set(ADDED_FIELDS) & set(saved)  # what a study run's config.json holds
-    assert config_changes(saved, cfg, ignore_threads=True) == {}
+    assert config_changes(saved, cfg) == {}
     # a field added to iamx after the run was saved (here: one the file lacks) is no change
     older = {k: v for k, v in saved.items() if k not in ("mr_num_envs", "norm_obs")}
-    assert config_changes(older, cfg, ignore_threads=True) == {}
+    assert config_changes(older, cfg) == {}
     # a file written with every field, defaults included, is no change either
     full = dataclasses.asdict(cfg)
     assert set(ADDED_FIELDS) <= set(full)
-    assert config_changes(full, cfg, ignore_threads=True) == {}
+    assert config_changes(full, cfg) == {}
     # a grid that now sets a new field away from its default is a change, from the default
     wider = cfg.replace(mlp_hidden=128, env_kwargs={"max_steps": 50})
-    assert config_changes(saved, wider, ignore_threads=True) == {
+    assert config_changes(saved, wider) == {
         "env_kwargs": ({}, {"max_steps": 50}),
         "mlp_hidden": (64, 128),
     }
     # a saved value that differs from the default is compared as it is
-    assert config_changes({**saved, "mlp_layers": 3}, cfg, ignore_threads=True) == {
-        "mlp_layers": (3, 2)
-    }
+    assert config_changes({**saved, "mlp_layers": 3}, cfg) == {"mlp_layers": (3, 2)}
     # real changes are still reported; a key iamx no longer has reads <absent>
-    assert config_changes({**older, "total_steps": 99, "gone": 1}, cfg, ignore_threads=True) == {
+    assert config_changes({**older, "total_steps": 99, "gone": 1}, cfg) == {
         "total_steps": (99, 150_000),
         "gone": (1, "<absent>"),
     }
-    # torch_threads: absent from the file is its default 0, ignored unless the grid sets it
+    # the machine fields: absent from the file is their default, ignored unless the grid sets
+    # them (the sweep then passes ignore=() for them)
     no_threads = {k: v for k, v in saved.items() if k != "torch_threads"}
-    assert config_changes(no_threads, cfg.replace(torch_threads=2), ignore_threads=True) == {}
-    assert config_changes(no_threads, cfg.replace(torch_threads=2), ignore_threads=False) == {
-        "torch_threads": (0, 2)
+    machine = cfg.replace(torch_threads=2, channels_last=True)
+    assert config_changes(no_threads, machine) == {}
+    assert config_changes(no_threads, machine, ignore=()) == {
+        "torch_threads": (0, 2),
+        "channels_last": (False, True),
     }
 
 

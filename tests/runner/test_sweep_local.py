@@ -25,7 +25,7 @@ from iamx.runner.sweep import (
     EXIT_INTERRUPTED,
     SweepError,
     SweepOptions,
-    _config_with_threads,
+    _config_for_machine,
     run_sweep,
 )
 from tests.runner.conftest import (
@@ -157,13 +157,17 @@ def test_changed_config_refused_additions_allowed_force_retrains(tmp_path, capsy
         ]
     )
     grid.write_text(text + "\n")
-    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "1")  # another thread count
+    # another thread count and layout: machine choices, not config changes
+    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "1", "--channels-last")
     assert rc == 0, err
-    assert "1 done, 1 to run" in err
+    assert "1 done, 1 to run" in err and "channels-last layout for new runs" in err
     assert final.stat().st_mtime_ns == stamp
-    # a run keeps the thread count it started with; a new run gets this sweep's
+    # a run keeps the thread count and layout it started with; a new run gets this sweep's
     assert _threads(results / "on-piam__4x4__s1") == threads
     assert _threads(results / "on-piam__4x4__s2") == LocalExecutor(1).threads_per_run()
+    saved = {s: json.loads((results / f"on-piam__4x4__s{s}" / "config.json").read_text())
+             for s in (1, 2)}  # fmt: skip
+    assert "channels_last" not in saved[1] and saved[2]["channels_last"] is True
     assert manifest(results)["runs"]["on-piam__4x4__s2"]["state"] == "done"
 
     # --force: changed runs are discarded and trained again with the new settings
@@ -196,9 +200,12 @@ def test_only_a_checkpoint_or_a_finished_run_keeps_its_thread_count(tmp_path):
     latest.write_bytes(b"")  # only its existence is read here
     assert LATEST_CHECKPOINT == f"{CHECKPOINTS}/{LATEST}"  # the trainer's own path
     (results / specs[2].run_id / "done.json").write_text("{}")
-    threads = {seed: _config_with_threads(spec, grid, results, 2).torch_threads
+    machine = {"torch_threads": 2, "channels_last": True}
+    configs = {seed: _config_for_machine(spec, grid, results, machine)
                for seed, spec in specs.items()}  # fmt: skip
-    assert threads == {1: 3, 2: 3, 3: 2}
+    assert {seed: c.torch_threads for seed, c in configs.items()} == {1: 3, 2: 3, 3: 2}
+    # the layout binds the same way; the saved files lack it, so the bound runs keep the default
+    assert {seed: c.channels_last for seed, c in configs.items()} == {1: False, 2: False, 3: True}
 
 
 def test_failed_run_is_retried_then_reported(tmp_path, capsys):
