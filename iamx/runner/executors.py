@@ -502,19 +502,31 @@ class RayExecutor(Executor):
         # sweep does (`stop_processes`: finish the update, checkpoint) and ends; a pending task
         # is dropped. Whatever is still running after the grace, or at a second Ctrl-C, is
         # cancelled with force=True: that kills its worker, and the train process dies with it
-        # (PDEATHSIG).
-        refs = list(self._refs)
+        # (PDEATHSIG). Only unfinished tasks are cancelled: a cancel that meets a task as its
+        # result comes in can trip a check in Ray's core worker ("Tried to complete task that
+        # was not pending", seen with Ray 2.61; ray-project/ray#54798 fixed a sibling), which
+        # aborts the sweep instead of letting it exit as interrupted.
+        running = self._unfinished(list(self._refs))
         try:
-            self._cancel(refs, force=False)
-            if refs:
-                self._ray.wait(refs, num_returns=len(refs), timeout=STOP_GRACE_S + 10)
+            self._cancel(running, force=False)
+            if running:
+                _, running = self._ray.wait(
+                    running, num_returns=len(running), timeout=STOP_GRACE_S + 10
+                )
         except BaseException:  # a second Ctrl-C / SIGTERM: stop them now
-            pass
+            running = self._unfinished(running)
         finally:
-            self._cancel(refs, force=True)  # a task that has ended is left as it is
+            self._cancel(running, force=True)
             self._refs.clear()
             if self._ray.is_initialized():
                 self._ray.shutdown()
+
+    def _unfinished(self, refs: list[Any]) -> list[Any]:
+        """The tasks of `refs` whose result has not come in (all of them if Ray cannot say)."""
+        try:
+            return list(self._ray.wait(refs, num_returns=len(refs), timeout=0)[1]) if refs else []
+        except Exception:
+            return refs
 
     def _cancel(self, refs: Sequence[Any], *, force: bool) -> None:
         for ref in refs:
