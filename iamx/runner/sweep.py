@@ -305,9 +305,9 @@ def _config_for_machine(
     for name, value in machine.items():
         if name in grid.train:
             continue
-        saved = old.get(name, getattr(TrainConfig(), name))  # absent: the field's default
-        valid = saved > 0 if name == "torch_threads" else isinstance(saved, bool)
-        chosen[name] = saved if bound and isinstance(saved, type(value)) and valid else value
+        saved = old.get(name, getattr(TrainConfig, name))  # absent: the field's default
+        usable = type(saved) is type(value) and (name != "torch_threads" or saved > 0)
+        chosen[name] = saved if bound and usable else value
     return spec.config.replace(**chosen)
 
 
