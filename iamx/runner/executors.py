@@ -509,10 +509,7 @@ class RayExecutor(Executor):
         running = self._unfinished(list(self._refs))
         try:
             self._cancel(running, force=False)
-            if running:
-                _, running = self._ray.wait(
-                    running, num_returns=len(running), timeout=STOP_GRACE_S + 10
-                )
+            running = self._unfinished(running, timeout=STOP_GRACE_S + 10)
         except BaseException:  # a second Ctrl-C / SIGTERM: stop them now
             running = self._unfinished(running)
         finally:
@@ -521,10 +518,15 @@ class RayExecutor(Executor):
             if self._ray.is_initialized():
                 self._ray.shutdown()
 
-    def _unfinished(self, refs: list[Any]) -> list[Any]:
-        """The tasks of `refs` whose result has not come in (all of them if Ray cannot say)."""
+    def _unfinished(self, refs: list[Any], timeout: float = 0) -> list[Any]:
+        """The tasks of `refs` whose result has not come in within `timeout` seconds (all of
+        them if Ray cannot say)."""
         try:
-            return list(self._ray.wait(refs, num_returns=len(refs), timeout=0)[1]) if refs else []
+            return (
+                list(self._ray.wait(refs, num_returns=len(refs), timeout=timeout)[1])
+                if refs
+                else []
+            )
         except Exception:
             return refs
 
