@@ -19,6 +19,9 @@ the map's Resource cells. A count tells how often; the timeline tells when, whic
 separates a policy that mines slowly from one that mines at full speed and then stops.
 `--piles` prints, per game, the first step at which each mined pile reads at most 15, 10, 5, 4,
 3, 2, 1 and 0: where a policy slows down, in every game, not only game 0.
+`--table` prints one row per run instead: what its steps went to (STEP_KINDS), to set policies
+side by side. A game pays 1 per accepted HARVEST or RETURN, so 40 in 200 steps needs a fifth of
+the steps there; a policy that spends its steps elsewhere runs out of time before its pile does.
 """
 
 from __future__ import annotations
@@ -38,6 +41,29 @@ UNITS = ("empty", "Resource", "Base", "Barracks", "Worker", "Light", "Heavy", "R
 # otherwise what the source cell holds.
 LETTERS = "NMHRPA"
 PICKED = {"empty": ".", "Resource": "r", "enemy unit": "e", "own unit, busy": "b"}
+# --table: what each step went to. Only a Worker mines, so its orders are split by type; a step
+# given to the Base (which has no use for its orders in the mining task but PRODUCE) is one the
+# Worker does not act in, and "other" is every other source (empty, busy, Resource, enemy) and
+# a Worker's accepted PRODUCE.
+STEP_KINDS = ("Base", "NONE", "ATTACK", "refused", "MOVE", "HARVEST+RETURN", "other")
+
+
+def step_kind(source: str, order: str | None, ok: bool) -> str:
+    """The STEP_KINDS column of one step: its source cell's name and, for an own idle unit, its
+    order's type and whether the engine accepts it."""
+    if source == "own Base, idle":
+        return "Base"
+    if source != "own Worker, idle" or order is None:
+        return "other"
+    if order in ("NONE", "ATTACK"):
+        return order
+    if not ok:
+        return "refused"
+    return {"MOVE": "MOVE", "HARVEST": "HARVEST+RETURN", "RETURN": "HARVEST+RETURN"}.get(
+        order, "other"
+    )
+
+
 # Offsets in a unit_action_masks row: [6 types | 4 move | 4 harvest | 4 return | 4 produce dir |
 # 7 produce type | H*W attack]; the action's components 2-7 are those parameters in that order.
 _PARAMS = {1: ((2, 6),), 2: ((3, 10),), 3: ((4, 14),), 4: ((5, 18), (6, 22)), 5: ((7, 29),)}
@@ -63,6 +89,7 @@ class Census:
     timeline: str  # game 0, one letter per step (LETTERS, PICKED)
     resources_left: list[list[int]]  # per game, each Resource cell's amount at the last step
     piles: dict[int, np.ndarray]  # Resource cell -> its amount before each step, (steps, games)
+    kinds: Counter[str]  # steps by STEP_KINDS
 
 
 # --piles: 4 and 3 are the two sides of the resources plane's last bin edge (SPEC A.7: 0, 1, 2,
@@ -87,6 +114,7 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
     obs, _ = env.reset()
     source: Counter[str] = Counter()
     orders: Counter[tuple[str, bool]] = Counter()
+    kinds: Counter[str] = Counter()
     paid = accepted_rewarded = 0
     invalid = np.zeros(3, np.int64)
     timeline: list[str] = []
@@ -103,6 +131,7 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
         for g, a in enumerate(actions.cpu().numpy()):
             cell = int(a[0])
             owner, kind = raw[g, 2, cell], raw[g, 3, cell]
+            order, ok = None, False
             if kind == 0 or kind == 1 or owner == 2:
                 name = UNITS[kind] if owner != 2 else "enemy unit"
                 letter = PICKED[name]
@@ -112,10 +141,12 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
             else:
                 name = f"own {UNITS[kind]}, idle"
                 ok = accepted(unit[g, cell], a)
-                orders[(TYPES[int(a[1])], ok)] += 1
+                order = TYPES[int(a[1])]
+                orders[(order, ok)] += 1
                 accepted_rewarded += ok and int(a[1]) in (2, 3)
                 letter = LETTERS[int(a[1])] if ok else LETTERS[int(a[1])].lower()
             source[name] += 1
+            kinds[step_kind(name, order, ok)] += 1
             if g == 0:
                 timeline.append(letter)
         obs, reward, _, info = trainer._step_env(env, actions)
@@ -140,6 +171,7 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
         "".join(timeline),
         left,
         {int(cell): amounts[:, :, i] for i, cell in enumerate(piles)},
+        kinds,
     )
 
 
@@ -188,6 +220,23 @@ def format_census(c: Census, *, timeline: bool = False, piles: bool = False) -> 
     return "\n".join(lines)
 
 
+def format_table(censuses: list[Census]) -> str:
+    """One row per census: reward per 200 steps, then the share of its steps of each kind."""
+    first = censuses[0]
+    how = "masked" if first.masked else "mask removed"
+    pick = "greedy" if first.deterministic else "sampled"
+    width = max(len(c.run_dir) for c in censuses)
+    labels = {"MOVE": "MOVE ok", "HARVEST+RETURN": "H+R ok"}  # accepted orders only
+    head = " ".join(f"{labels.get(k, k):>7s}" for k in STEP_KINDS)
+    lines = [f"share of the steps (%), {first.steps} steps x {first.games} games, {how}, {pick}"]
+    lines.append(f"{'run':{width}s} {'reward':>6s} {head}")
+    for c in censuses:
+        total = c.steps * c.games
+        shares = " ".join(f"{100 * c.kinds[k] / total:7.1f}" for k in STEP_KINDS)
+        lines.append(f"{c.run_dir:{width}s} {c.reward * 200 / total:6.1f} {shares}")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", help="run directories of μRTS runs")
@@ -201,13 +250,22 @@ def main() -> None:
     parser.add_argument(
         "--piles", action="store_true", help="also when each mined pile reaches 15, 10, ... 0"
     )
+    parser.add_argument(
+        "--table", action="store_true", help="one row per run: what its steps went to"
+    )
     args = parser.parse_args()
-    torch.manual_seed(0)
+    found = []
     for run in args.runs:
-        found = census(
-            run, args.steps, args.games, masked=args.masked, deterministic=args.deterministic
+        torch.manual_seed(0)  # each run's games alike, whatever runs come before it
+        found.append(
+            census(
+                run, args.steps, args.games, masked=args.masked, deterministic=args.deterministic
+            )
         )
-        print(format_census(found, timeline=args.timeline, piles=args.piles))
+        if not args.table:
+            print(format_census(found[-1], timeline=args.timeline, piles=args.piles))
+    if args.table:
+        print(format_table(found))
 
 
 if __name__ == "__main__":

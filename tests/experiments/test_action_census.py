@@ -94,3 +94,28 @@ def test_piles_give_the_step_each_level_is_first_read():
     text = census.format_census(c, piles=True)
     assert "game 0, pile at cell 0 (20 at the start): 18 38 58 62 66 - - -" in text
     assert "cell 99" not in text  # the far pile is not mined, so not listed
+
+
+def test_step_kind_splits_the_workers_orders_and_lumps_the_rest():
+    assert census.step_kind("own Base, idle", "PRODUCE", True) == "Base"
+    assert census.step_kind("own Worker, idle", "NONE", True) == "NONE"
+    assert census.step_kind("own Worker, idle", "ATTACK", False) == "ATTACK"
+    assert census.step_kind("own Worker, idle", "HARVEST", False) == "refused"
+    assert census.step_kind("own Worker, idle", "RETURN", True) == "HARVEST+RETURN"
+    assert census.step_kind("own Worker, idle", "MOVE", True) == "MOVE"
+    assert census.step_kind("own Worker, idle", "PRODUCE", True) == "other"
+    assert census.step_kind("empty", None, False) == "other"
+    assert census.step_kind("own unit, busy", None, False) == "other"
+
+
+def test_table_counts_the_timelines_steps():
+    # the game above: 33 accepted MOVEs, 17 HARVESTs and 16 RETURNs, then 14 empty cells
+    torch.manual_seed(0)
+    run = str(RUNS / "penalty-0.01__10x10__s1")
+    c = census.census(run, 80, 1, masked=False, deterministic=True)
+    assert dict(c.kinds) == {"MOVE": 33, "HARVEST+RETURN": 33, "other": 14}
+    assert c.kinds["HARVEST+RETURN"] == c.reward  # one reward per accepted harvest or return
+    row = census.format_table([c]).splitlines()[2].split()
+    assert row[0] == run and float(row[1]) == 33 * 200 / 80
+    shares = dict(zip(census.STEP_KINDS, map(float, row[2:]), strict=True))
+    assert shares == pytest.approx({k: 100 * c.kinds[k] / 80 for k in census.STEP_KINDS}, abs=0.05)
