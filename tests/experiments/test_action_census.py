@@ -56,13 +56,19 @@ def test_census_of_a_committed_run_agrees_with_the_engine(run):
     assert text.splitlines()[0].endswith("mask removed, as in MR, greedy")
 
 
-def test_timeline_of_penalty_001_stops_at_the_piles_last_three():
-    # results/README.md: the penalty-0.01 policies mine at full speed (MOVE HARVEST MOVE RETURN)
-    # for 66 steps, then stop when the pile's one-hot resource plane leaves its ">= 4" bin
+@pytest.fixture(scope="module")
+def penalty_001_game():
+    """penalty-0.01 s1's first 80 greedy steps of one 10x10 game, played once for the tests."""
     torch.manual_seed(0)
-    c = census.census(
+    return census.census(
         str(RUNS / "penalty-0.01__10x10__s1"), 80, 1, masked=False, deterministic=True
     )
+
+
+def test_timeline_of_penalty_001_stops_at_the_piles_last_three(penalty_001_game):
+    # results/README.md: the penalty-0.01 policies mine at full speed (MOVE HARVEST MOVE RETURN)
+    # for 66 steps, then stop when the pile's one-hot resource plane leaves its ">= 4" bin
+    c = penalty_001_game
     assert len(c.timeline) == 80
     assert c.timeline == "MHMR" * 16 + "MH" + "." * 14
     assert c.resources_left == [[3, 20]]  # the near pile (0,0) and the far one (9,9)
@@ -72,13 +78,10 @@ def test_timeline_of_penalty_001_stops_at_the_piles_last_three():
     assert "step by step" not in census.format_census(c)
 
 
-def test_piles_give_the_step_each_level_is_first_read():
+def test_piles_give_the_step_each_level_is_first_read(penalty_001_game):
     # the same game as above: MOVE HARVEST MOVE RETURN from step 0, so the n-th harvest is
     # ordered at step 4(n-1)+1 and its pile first reads 20-n before step 4(n-1)+2
-    torch.manual_seed(0)
-    c = census.census(
-        str(RUNS / "penalty-0.01__10x10__s1"), 80, 1, masked=False, deterministic=True
-    )
+    c = penalty_001_game
     near, far = c.piles.values()  # the unit order of the map: (0,0) first, then (9,9)
     assert near.shape == (80, 1) and near[0, 0] == 20 and (far == 20).all()
     assert census.first_steps(near[:, 0]) == {
@@ -108,11 +111,10 @@ def test_step_kind_splits_the_workers_orders_and_lumps_the_rest():
     assert census.step_kind("own unit, busy", None, False) == "other"
 
 
-def test_table_counts_the_timelines_steps():
+def test_table_counts_the_timelines_steps(penalty_001_game):
     # the game above: 33 accepted MOVEs, 17 HARVESTs and 16 RETURNs, then 14 empty cells
-    torch.manual_seed(0)
     run = str(RUNS / "penalty-0.01__10x10__s1")
-    c = census.census(run, 80, 1, masked=False, deterministic=True)
+    c = penalty_001_game
     assert dict(c.kinds) == {"MOVE": 33, "HARVEST+RETURN": 33, "other": 14}
     assert c.kinds["HARVEST+RETURN"] == c.reward  # one reward per accepted harvest or return
     row = census.format_table([c]).splitlines()[2].split()
