@@ -31,7 +31,6 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from iamx.learn.ppo import load_policy
 
@@ -256,7 +255,8 @@ def main() -> None:
     args = parser.parse_args()
     found = []
     for run in args.runs:
-        torch.manual_seed(0)  # each run's games alike, whatever runs come before it
+        # No seeding here: load_policy seeds torch with the run's own config seed, so a run's
+        # games are the same whatever runs are listed before it (a seed set here is overwritten).
         found.append(
             census(
                 run, args.steps, args.games, masked=args.masked, deterministic=args.deterministic

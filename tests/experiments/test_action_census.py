@@ -39,7 +39,6 @@ def test_accepted_reads_the_parameter_of_the_chosen_type_only():
 
 @pytest.mark.parametrize("run", ["off-piam__10x10__s1", "penalty-0.1__10x10__s1"])
 def test_census_of_a_committed_run_agrees_with_the_engine(run):
-    torch.manual_seed(0)
     # census() stops with SystemExit if the reward paid differs from the accepted harvests and
     # returns it counted: returning at all is its agreement with the engine.
     c = census.census(str(RUNS / run), 50, 2, masked=False, deterministic=True)
@@ -56,10 +55,20 @@ def test_census_of_a_committed_run_agrees_with_the_engine(run):
     assert text.splitlines()[0].endswith("mask removed, as in MR, greedy")
 
 
+def test_a_runs_sampled_games_do_not_depend_on_the_runs_played_before_it():
+    def play(run):
+        c = census.census(str(RUNS / run), 30, 2, masked=True, deterministic=False)
+        return c.timeline, c.source, c.orders
+
+    alone = play("on-piam__10x10__s2")
+    torch.rand(1000)  # draws from the global generator, as another run's sampling would
+    play("off-piam__10x10__s1")
+    assert play("on-piam__10x10__s2") == alone
+
+
 @pytest.fixture(scope="module")
 def penalty_001_game():
     """penalty-0.01 s1's first 80 greedy steps of one 10x10 game, played once for the tests."""
-    torch.manual_seed(0)
     return census.census(
         str(RUNS / "penalty-0.01__10x10__s1"), 80, 1, masked=False, deterministic=True
     )
