@@ -33,7 +33,13 @@ from pathlib import Path
 from typing import Literal
 
 from iamx.report.files import write_text_atomic
-from iamx.report.metrics import ReportError, RunMetrics, compute_metrics, run_config
+from iamx.report.metrics import (
+    ReportError,
+    RunMetrics,
+    compute_metrics,
+    gap_text,
+    run_config,
+)
 from iamx.report.plots import RunCurves, run_curves, write_plots
 from iamx.report.table import (
     check_normalize,
@@ -290,6 +296,11 @@ def load_runs(
             warn(
                 f"run {run_id!r} has a partial log ({m.error}); using its {len(run.log.messages)} "
                 f"readable messages, up to step {m.steps} of {m.total_steps}"
+            )
+        if m.missing_updates:
+            warn(
+                f"run {run_id!r} {gap_text(m.missing_updates)}: their episodes are not in it, "
+                f"so its t_first and t_solve may be late"
             )
         key = (m.algo, m.map, m.seed)
         if key in seen:

@@ -580,6 +580,8 @@ class RunMetrics:
         steps: the largest global step in the log (episodes and updates); 0 if none.
         complete: True if the log was finished cleanly; False for a salvaged (partial) log.
         error: the reader's note on where a partial log ends or breaks; None when complete.
+        missing_updates: ranges (first, last) of update numbers absent before the log's last
+            update (`RunLog.missing_updates`: a run resumed without its log); () when none.
         train: metrics of the training episodes.
         mr: metrics of the MR evaluation episodes; None when the log has none.
         paper_compat: True if computed with the reference analysis quirks.
@@ -611,6 +613,7 @@ class RunMetrics:
     valid_mass: tuple[float, float] | None = None
     valid_mass_joint: tuple[float, float] | None = None
     valid_mass_components: tuple[tuple[int, float], ...] = ()
+    missing_updates: tuple[tuple[int, int], ...] = ()
 
     def __post_init__(self) -> None:
         if self.env is None:
@@ -632,6 +635,7 @@ class RunMetrics:
             "seed": self.seed,
             "env": self.env.to_json(),
             "complete": self.complete,
+            "missing_updates": [list(gap) for gap in self.missing_updates],
             "steps": self.steps,
             "total_steps": self.total_steps,
             "episodes": {"train": self.train.episodes, "mr": self.mr.episodes if self.mr else 0},
@@ -711,6 +715,7 @@ def compute_metrics(log: RunLog, run_id: str, *, paper_compat: bool = False) -> 
         steps=max(steps, default=0),
         complete=log.complete,
         error=log.error,
+        missing_updates=tuple(log.missing_updates),
         train=train_m,
         mr=mr_m,
         paper_compat=paper_compat,
@@ -755,11 +760,19 @@ def env_text(env: EnvInfo) -> str:
     return f"env {env.name} ({kind}{source}): {threshold_text(env)}{assumed}"
 
 
+def gap_text(gaps: Sequence[tuple[int, int]]) -> str:
+    """ "lacks updates 1-3, 7 (resumed without its log?)": a log's `missing_updates` in words."""
+    shown = ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in gaps)
+    return f"lacks updates {shown} (resumed without its log?)"
+
+
 def summary_text(metrics: RunMetrics) -> str:
     """Human-readable summary of one run (the non-JSON form of `iamx summary`), lines joined by
     newlines, without a trailing one."""
     m = metrics
     status = "complete" if m.complete else f"partial log: {m.error}"
+    if m.missing_updates:
+        status += f"; {gap_text(m.missing_updates)}"
     lines = [
         f"run {m.run_id}: {m.algo} on {m.map}, seed {m.seed}",
         f"  {env_text(m.env)}",

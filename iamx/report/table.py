@@ -38,6 +38,7 @@ from iamx.report.metrics import (
     EpisodeMetrics,
     EvalMetrics,
     RunMetrics,
+    gap_text,
 )
 from iamx.report.stats import BOOTSTRAP_REPS, Interval, iqm_ci, mean_std
 
@@ -773,6 +774,8 @@ def runs_markdown(metrics: Sequence[RunMetrics], sources: Mapping[str, str] | No
     body = []
     for r in sorted(metrics, key=key):
         status = "complete" if r.complete else f"(partial) {r.error}"
+        if r.missing_updates:
+            status += f"; {gap_text(r.missing_updates)}"
         body.append(
             ([sources[r.run_id]] if sources is not None else [])
             + [

@@ -132,6 +132,24 @@ class RunLog:
         return self.topic(Channel.UPDATE)
 
     @property
+    def missing_updates(self) -> list[tuple[int, int]]:
+        """Ranges (first, last) of update numbers absent from `/update` before its last one.
+
+        Empty for a log written in one go or resumed with its log intact. A run resumed from
+        its checkpoint without its log (deleted, or salvaged short of the checkpoint) goes on
+        writing from the checkpoint, so the updates before it, and their episodes, are gone:
+        t_first and t_solve read from such a log can only be late.
+        """
+        seen = sorted({int(u["update"]) for u in self.updates})
+        gaps = []
+        expected = 1
+        for number in seen:
+            if number > expected:
+                gaps.append((expected, number - 1))
+            expected = number + 1
+        return gaps
+
+    @property
     def evals(self) -> list[dict[str, Any]]:
         """`/eval` messages."""
         return self.topic(Channel.EVAL)

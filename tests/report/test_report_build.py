@@ -53,6 +53,46 @@ def test_corrupt_logs_are_warned_and_skipped(results_dir):
     assert len(csv_text.splitlines()) == 1 + 2  # header, train and MR row of the good run
 
 
+def test_a_log_without_its_first_updates_is_warned_about_and_marked(results_dir):
+    good_run(results_dir, "on-piam__4x4__s1")
+    # As a run resumed from its update-3 checkpoint without its log writes it: updates 4 on.
+    messages = series_messages([0, 5, 40, 41, 0, 41], [[1.0]] * 6)
+    # (A training episode of update u carries update u - 1, its rollout's start.) Update 5's
+    # /update is dropped too, to show a second gap.
+    kept = [
+        (c, d)
+        for c, d in messages
+        if d["update"] + (c is Channel.TRAIN_EPISODE) >= 4
+        and not (c is Channel.UPDATE and d["update"] == 5)
+    ]
+    write_run(
+        results_dir,
+        "on-piam__4x4__s2",
+        kept,
+        algo="on-piam",
+        map_name="4x4",
+        seed=2,
+        total_steps=1000,
+    )
+    warnings = []
+    md = build_report(results_dir, on_warning=warnings.append)
+    assert warnings == [
+        "run 'on-piam__4x4__s2' lacks updates 1-3, 5 (resumed without its log?): their "
+        "episodes are not in it, so its t_first and t_solve may be late"
+    ]
+    runs = md.split("## Runs\n", 1)[1]
+    assert "| on-piam__4x4__s2 |" in runs and "complete; lacks updates 1-3, 5 (resumed" in runs
+    assert "| on-piam__4x4__s1 | on-piam | 4x4 | 1 | 400 / 1000 | 4 | 8 | complete |" in runs
+    result = load_runs(results_dir, on_warning=None)
+    gapped = [r.metrics for r in result.runs if r.run_id == "on-piam__4x4__s2"][0]
+    assert gapped.missing_updates == ((1, 3), (5, 5))
+    assert gapped.to_json()["missing_updates"] == [[1, 3], [5, 5]]
+    assert "complete; lacks updates 1-3, 5 (resumed without its log?)" in summary_text(gapped)
+    # Its first 40 (training episode 2, at step 210) is lost: episode 3's 41, at step 310, is
+    # the first the log has.
+    assert gapped.train.t_solve_step == 310
+
+
 def test_truncated_log_is_used_and_marked_partial(results_dir):
     good_run(results_dir, "on-piam__4x4__s1")
     path, sizes = good_run(results_dir, "on-piam__4x4__s2", seed=2, returns=[0, 5, 40, 41, 42])

@@ -77,10 +77,12 @@ def test_to_json_shape(log):
         "seed",
         "env",
         "complete",
+        "missing_updates",
         "valid_mass",
         "valid_mass_joint",
         "valid_mass_components",
     }
+    assert data["missing_updates"] == []  # written in one go
     assert data["valid_mass"] is None  # this log's updates predate it
     assert data["valid_mass_joint"] is None and data["valid_mass_components"] is None
     assert set(data["train"]) == {

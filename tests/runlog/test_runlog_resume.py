@@ -92,6 +92,7 @@ def test_resumed_then_finished_log_equals_an_uninterrupted_one(tmp_path):
         {"step": 200, "update": 2, "segment": 1},
         {"step": 300, "update": 3, "segment": 2},
     ]
+    assert resumed.missing_updates == []
     times = [m.log_time for m in resumed.messages]
     assert times == sorted(times) and len(set(times)) == len(times)
     with open(path, "rb") as f:  # still a valid, indexed MCAP for the library
@@ -122,6 +123,11 @@ def test_resume_of_a_missing_log_starts_fresh_and_warns(run_dir, caplog):
             log.write(Channel.TRAIN_EPISODE, training_messages(range(6, 7))[0][1])
     assert info.warning and "no run log" in info.warning and "step 500" in info.warning
     assert info.warning in caplog.text
+    with RunLogWriter.resume(path, step=600, update=6) as log:
+        for channel, data in training_messages(range(7, 9)):
+            log.write(channel, data)
+    # What the trainer writes from then on starts at update 7: updates 1-6 are gone, and say so.
+    assert read_run_log(path).missing_updates == [(1, 6)]
     assert _topics_and_data(read_run_log(path))[:2] == [
         ("/run/resume", {"step": 500, "update": 5, "segment": 1}),
         ("/run/config", CONFIG),
