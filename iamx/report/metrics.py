@@ -761,7 +761,7 @@ def env_text(env: EnvInfo) -> str:
 
 
 def gap_text(gaps: Sequence[tuple[int, int]]) -> str:
-    """ "lacks updates 1-3, 7 (resumed without its log?)": a log's `missing_updates` in words."""
+    """A log's `missing_updates` in words: "lacks updates 1-3, 7 (resumed without its log?)"."""
     shown = ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in gaps)
     return f"lacks updates {shown} (resumed without its log?)"
 
