@@ -123,15 +123,18 @@ def test_resume_of_a_missing_log_starts_fresh_and_warns(run_dir, caplog):
             log.write(Channel.TRAIN_EPISODE, training_messages(range(6, 7))[0][1])
     assert info.warning and "no run log" in info.warning and "step 500" in info.warning
     assert info.warning in caplog.text
-    with RunLogWriter.resume(path, step=600, update=6) as log:
-        for channel, data in training_messages(range(7, 9)):
-            log.write(channel, data)
-    # What the trainer writes from then on starts at update 7: updates 1-6 are gone, and say so.
-    assert read_run_log(path).missing_updates == [(1, 6)]
     assert _topics_and_data(read_run_log(path))[:2] == [
         ("/run/resume", {"step": 500, "update": 5, "segment": 1}),
         ("/run/config", CONFIG),
     ]
+
+
+def test_a_log_resumed_without_its_log_lacks_the_updates_up_to_the_checkpoint(run_dir):
+    path = run_dir / "run.mcap"
+    with RunLogWriter.resume(path, step=500, update=5, config=CONFIG) as log:
+        for channel, data in training_messages(range(6, 8)):  # what the trainer writes next
+            log.write(channel, data)
+    assert read_run_log(path).missing_updates == [(1, 5)]
 
 
 def test_resume_warns_when_the_salvage_ends_before_the_checkpoint(run_dir, caplog):
