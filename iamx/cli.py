@@ -348,6 +348,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         gpus_per_run=args.gpus_per_run,
         dry_run=args.dry_run,
         only=tuple(p for arg in args.only or () for p in arg.split(",") if p),
+        status_every=args.status_every,
     )
     return sweep_main(args.grid, options)
 
@@ -595,6 +596,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpus-per-run", type=float, help="Ray CPUs (and torch threads) per run")
     p.add_argument("--gpus-per-run", type=float, help="Ray GPUs per run (default 0)")
     p.add_argument("--dry-run", action="store_true", help="list the runs and their state")
+    p.add_argument(
+        "--status-every",
+        type=float,
+        default=600.0,
+        metavar="SECONDS",
+        help="without a terminal (nohup, CI, a cluster job): print every running run's step, "
+        "speed, return and time left every SECONDS (default 600; 0: only a line per run that "
+        "ends)",
+    )
     p.add_argument(
         "--only",
         action="append",

@@ -3,14 +3,18 @@
 On a terminal: one tqdm bar over the grid, counted in training steps (so its ETA is meaningful
 from the first update on, not only after the first whole run), with runs done/total beside it,
 plus one line per running run read from its ``progress.json`` (step/total, steps per second,
-mean return of its last 10 episodes). Elsewhere (a log file, CI, a cluster's job output): no
-bar, one line per run that ends.
+mean return of its last 10 episodes, time left at its current speed). Elsewhere (a log file,
+CI, a cluster's job output): no bar, one line per run that ends, and every ``status_every``
+seconds a plain-text status of the same content, so that a sweep left running for hours under
+``nohup`` says how far it is without a terminal.
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -49,13 +53,22 @@ def read_progress(run_dir: Path) -> RunProgress | None:
         return None
 
 
+def _duration(seconds: float) -> str:
+    minutes = round(seconds / 60)
+    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m"
+
+
 def _line(run_id: str, p: RunProgress | None, width: int) -> str:
     if p is None:
         return f"  {run_id:<{width}}  starting"
     ret = "-" if p.recent_return is None else f"{p.recent_return:.2f}"
+    # At the last update's speed: the trainer's sps is per update, so this moves with the
+    # machine's load, which is what a user deciding whether to wait wants to know.
+    left = max(0, p.total_steps - p.step)
+    eta = f"  {_duration(left / p.sps)} left" if p.sps > 0 and left else ""
     return (
         f"  {run_id:<{width}}  {p.step:>9,}/{p.total_steps:,} steps  {p.sps:>7,.0f} sps  "
-        f"return {ret}"
+        f"return {ret}{eta}"
     )
 
 
@@ -71,10 +84,19 @@ class SweepDisplay:
         *,
         stream: TextIO | None = None,
         live: bool | None = None,
+        status_every: float = 600.0,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        """`status_every`: seconds between the plain-text status lines of a display that is
+        not live (0: none, only the lines of runs that end). `clock` is for tests."""
         self.stream = stream if stream is not None else sys.stderr
         self.live = self.stream.isatty() if live is None else live
+        self.name = name
         self.total_runs = total_runs
+        self.total_steps = total_steps
+        self.status_every = status_every
+        self._clock = clock
+        self._last_status = clock()
         self._bar: tqdm | None = None
         self._lines: list[tqdm] = []
         if self.live:
@@ -95,8 +117,10 @@ class SweepDisplay:
     def refresh(
         self, done_runs: int, steps_done: int, running: dict[str, RunProgress | None]
     ) -> None:
-        """Update the bar to `steps_done` and the per-run lines to the `running` runs."""
+        """Update the bar to `steps_done` and the per-run lines to the `running` runs; not
+        live, write a status line and the running runs' lines when `status_every` is due."""
         if self._bar is None:
+            self._status(done_runs, steps_done, running)
             return
         self._bar.n = min(steps_done, self._bar.total)
         self._bar.set_postfix_str(f"runs {done_runs}/{self.total_runs}", refresh=False)
@@ -106,6 +130,21 @@ class SweepDisplay:
         for i, line in enumerate(self._lines):
             text = _line(items[i][0], items[i][1], width) if i < len(items) else ""
             line.set_description_str(text, refresh=True)
+
+    def _status(
+        self, done_runs: int, steps_done: int, running: dict[str, RunProgress | None]
+    ) -> None:
+        if self.status_every <= 0 or self._clock() - self._last_status < self.status_every:
+            return
+        self._last_status = self._clock()
+        share = f" ({100 * steps_done / self.total_steps:.0f} %)" if self.total_steps else ""
+        width = max((len(r) for r in running), default=0)
+        lines = [
+            f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')} {self.name}: {done_runs}/{self.total_runs} "
+            f"runs done, {steps_done:,}/{self.total_steps:,} steps{share}",
+            *(_line(rid, p, width) for rid, p in running.items()),
+        ]
+        print("\n".join(lines), file=self.stream, flush=True)
 
     def event(self, text: str) -> None:
         """A line that stays: a run finished or failed, a note."""

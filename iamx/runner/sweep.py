@@ -153,6 +153,8 @@ class SweepOptions:
     """Ray re-runs of a task whose worker died (not a flag: a sweep rarely needs another)."""
     live: bool | None = None
     """Progress bar and per-run lines; None: when stderr is a terminal."""
+    status_every: float = 600.0
+    """Seconds between plain-text status lines when the display is not live (0: none)."""
 
     def validate(self) -> None:
         if self.executor not in EXECUTORS:
@@ -163,6 +165,8 @@ class SweepOptions:
             raise SweepError(f"--jobs must be >= 1, got {self.jobs}")
         if self.retries < 0:
             raise SweepError(f"--retries must be >= 0, got {self.retries}")
+        if not self.status_every >= 0:  # also refuses NaN
+            raise SweepError(f"--status-every must be >= 0 seconds, got {self.status_every}")
         if self.threads is not None and self.threads < 1:
             raise SweepError(f"--threads must be >= 1, got {self.threads}")
         if self.threads is not None and self.executor == "ray":
@@ -463,6 +467,7 @@ def _execute(
         max(1, min(executor.capacity(), len(queue))),
         stream=stream,
         live=options.live,
+        status_every=options.status_every,
     )
     # run id -> its progress.json as this attempt found it, to tell what the attempt did
     running: dict[str, RunProgress | None] = {}

@@ -288,6 +288,46 @@ def test_live_display_shows_bar_and_run_lines():
     assert "return 1.25" in text and "starting" in text and "[1/3] c done" in text
 
 
+def test_plain_display_writes_a_status_when_due():
+    """Without a terminal: nothing until `status_every` has passed, then the grid's steps and
+    one line per running run with its time left at its speed, then nothing until the next."""
+    now = [0.0]
+    out = io.StringIO()
+    display = SweepDisplay(
+        "g", total_runs=3, total_steps=4000, slots=2, stream=out, live=False,
+        status_every=600, clock=lambda: now[0],
+    )  # fmt: skip
+    running = {"a__4x4__s1": RunProgress(400, 1, 1000, 1.25, 0.5), "b": None}
+    display.refresh(0, 400, running)
+    assert out.getvalue() == ""
+    now[0] = 600.0
+    display.refresh(1, 1400, running)
+    text = out.getvalue()
+    assert " g: 1/3 runs done, 1,400/4,000 steps (35 %)\n" in text
+    assert "a__4x4__s1  " in text and "400/1,000 steps" in text and "return 1.25" in text
+    assert "20m left" in text  # 600 steps at 0.5 steps/s
+    assert "\n  b           starting\n" in text
+    now[0] = 1199.0
+    display.refresh(1, 1500, running)
+    assert out.getvalue() == text
+    now[0] = 1200.0
+    display.refresh(1, 1500, {"a__4x4__s1": RunProgress(400, 1, 1000, None, 0.1)})
+    assert out.getvalue().count("runs done") == 2 and "1h40m left" in out.getvalue()
+
+    quiet = io.StringIO()
+    off = SweepDisplay("g", 1, 10, 1, stream=quiet, live=False, status_every=0, clock=lambda: 1e9)
+    off.refresh(0, 5, {"a": None})
+    off.event("[1/1] a done")
+    assert quiet.getvalue() == "[1/1] a done\n"
+
+
+def test_status_every_is_checked():
+    with pytest.raises(SweepError, match="--status-every must be >= 0"):
+        SweepOptions(status_every=-1).validate()
+    with pytest.raises(SweepError, match="--status-every"):
+        SweepOptions(status_every=float("nan")).validate()
+
+
 def test_log_tail_reads_the_latest_attempt(tmp_path):
     log = tmp_path / "train.log"
     log.write_text(
@@ -393,8 +433,10 @@ def test_only_narrows_the_sweep_and_the_rest_follow_later(tmp_path, capsys, tiny
     assert list(manifest(results)["runs"]) == [on, pen]
     assert manifest(results)["runs"][on]["state"] == "pending"
 
-    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "2")
+    # not a terminal: a status line (here every 0.3 s) names the run still training
+    rc, _, err = sweep_here(capsys, grid, results, "--jobs", "2", "--status-every", "0.3")
     assert rc == 0, err
     assert "2 runs, 1 done, 1 to run" in err and "[2/2] on-piam__4x4__s1 done" in err
+    assert " tiny: 1/2 runs done, " in err and f"\n  {on}  " in err
     assert manifest(results)["runs"][pen]["attempts"] == 1  # not trained again
     assert sweep_metrics(results, [on, pen]) == tiny_reference
