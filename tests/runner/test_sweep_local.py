@@ -389,6 +389,28 @@ def test_die_with_parent_wrapper_refuses_when_parent_is_gone():
     assert ok.returncode == 0 and ok.stdout == "x\n"
 
 
+@pytest.mark.skipif(not os.path.exists("/proc/self/autogroup"), reason="no autogroup scheduler")
+def test_a_niced_run_in_its_own_session_nices_its_session():
+    """Linux's autogroup shares the CPU between sessions before niceness counts: a local run,
+    which starts a session of its own, must carry the sweep's niceness to that session."""
+
+    def autogroup_of_wrapped(*, nice: int, own_session: bool) -> str:
+        return subprocess.run(
+            ["nice", "-n", str(nice), sys.executable, "-I", "-S", str(executors._WRAPPER),
+             str(os.getpid()), "/bin/cat", "/proc/self/autogroup"],
+            capture_output=True, text=True, timeout=30, start_new_session=own_session, check=True,
+        ).stdout  # fmt: skip
+
+    assert autogroup_of_wrapped(nice=7, own_session=True).endswith(" nice 7\n")
+    assert autogroup_of_wrapped(nice=0, own_session=True).endswith(" nice 0\n")
+    # sharing this test's session: its autogroup is left as it was
+    with open("/proc/self/autogroup") as f:
+        ours = f.read()
+    assert autogroup_of_wrapped(nice=7, own_session=False) == ours
+    with open("/proc/self/autogroup") as f:
+        assert f.read() == ours
+
+
 def test_only_runs_with_results_count_as_changed(tmp_path):
     """A run that never started has nothing tied to its old config.json: it is rewritten."""
     from iamx.runner.grid import load_grid
