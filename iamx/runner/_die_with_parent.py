@@ -16,10 +16,11 @@ It also keeps ``nice iamx sweep`` meaning what it says. A local run starts in a 
 own, and Linux's autogroup scheduler (``/proc/sys/kernel/sched_autogroup_enabled``, on by
 default on desktop and many server kernels) shares the CPU between sessions first and applies
 a process's niceness only within its session: a run niced to 19 but alone in its session took
-as much CPU as the user's whole shell session (measured: two niced runs left a test suite half
-of a 2-core machine, 50 min instead of about 15). So the wrapper gives the run's session the
-niceness the run inherited (``/proc/self/autogroup``), where there is such a file and the run
-is niced at all; a kernel that refuses leaves the run as it was.
+as much CPU as the user's whole shell session (measured on a 2-core machine: a clean clone's CI
+took 50 min beside two runs niced to 19, and 23 min once their sessions were niced too). So the
+wrapper gives the run's session the niceness the run inherited (``/proc/self/autogroup``),
+where there is such a file and the run is niced at all; a kernel that refuses leaves the run
+as it was.
 
 On other systems there is no ``prctl``; the command is exec'd as is (children then share only the
 sweep's process group, which a terminal's Ctrl-C still reaches).
