@@ -21,7 +21,7 @@ from typing import TextIO
 
 from tqdm import tqdm
 
-__all__ = ["RunProgress", "SweepDisplay", "read_progress"]
+__all__ = ["RunProgress", "SweepDisplay", "format_duration", "read_progress"]
 
 
 @dataclass(frozen=True)
@@ -53,9 +53,14 @@ def read_progress(run_dir: Path) -> RunProgress | None:
         return None
 
 
-def _duration(seconds: float) -> str:
-    minutes = round(seconds / 60)
-    return f"{minutes // 60}h{minutes % 60:02d}m" if minutes >= 60 else f"{minutes}m"
+def format_duration(seconds: float, *, to_the_minute: bool = False) -> str:
+    """ "1h28m14s", "4m09s", "7s"; `to_the_minute`: "1h28m", "4m" (for estimates)."""
+    if to_the_minute:
+        h, m = divmod(round(seconds / 60), 60)
+        return f"{h}h{m:02d}m" if h else f"{m}m"
+    m, s = divmod(round(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s" if m else f"{s}s"
 
 
 def _line(run_id: str, p: RunProgress | None, width: int) -> str:
@@ -65,11 +70,19 @@ def _line(run_id: str, p: RunProgress | None, width: int) -> str:
     # At the last update's speed: the trainer's sps is per update, so this moves with the
     # machine's load, which is what a user deciding whether to wait wants to know.
     left = max(0, p.total_steps - p.step)
-    eta = f"  {_duration(left / p.sps)} left" if p.sps > 0 and left else ""
+    eta = (
+        f"  {format_duration(left / p.sps, to_the_minute=True)} left" if p.sps > 0 and left else ""
+    )
     return (
         f"  {run_id:<{width}}  {p.step:>9,}/{p.total_steps:,} steps  {p.sps:>7,.0f} sps  "
         f"return {ret}{eta}"
     )
+
+
+def _lines(running: dict[str, RunProgress | None]) -> list[str]:
+    """One `_line` per running run, their ids padded to one width."""
+    width = max((len(r) for r in running), default=0)
+    return [_line(rid, p, width) for rid, p in running.items()]
 
 
 class SweepDisplay:
@@ -125,26 +138,23 @@ class SweepDisplay:
         self._bar.n = min(steps_done, self._bar.total)
         self._bar.set_postfix_str(f"runs {done_runs}/{self.total_runs}", refresh=False)
         self._bar.refresh()
-        width = max((len(r) for r in running), default=0)
-        items = list(running.items())
+        texts = _lines(running)
         for i, line in enumerate(self._lines):
-            text = _line(items[i][0], items[i][1], width) if i < len(items) else ""
-            line.set_description_str(text, refresh=True)
+            line.set_description_str(texts[i] if i < len(texts) else "", refresh=True)
 
     def _status(
         self, done_runs: int, steps_done: int, running: dict[str, RunProgress | None]
     ) -> None:
-        if self.status_every <= 0 or self._clock() - self._last_status < self.status_every:
+        now = self._clock()
+        if self.status_every <= 0 or now - self._last_status < self.status_every:
             return
-        self._last_status = self._clock()
+        self._last_status = now
         share = f" ({100 * steps_done / self.total_steps:.0f} %)" if self.total_steps else ""
-        width = max((len(r) for r in running), default=0)
-        lines = [
+        head = (
             f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')} {self.name}: {done_runs}/{self.total_runs} "
-            f"runs done, {steps_done:,}/{self.total_steps:,} steps{share}",
-            *(_line(rid, p, width) for rid, p in running.items()),
-        ]
-        print("\n".join(lines), file=self.stream, flush=True)
+            f"runs done, {steps_done:,}/{self.total_steps:,} steps{share}"
+        )
+        self.event("\n".join([head, *_lines(running)]))
 
     def event(self, text: str) -> None:
         """A line that stays: a run finished or failed, a note."""

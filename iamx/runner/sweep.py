@@ -80,7 +80,7 @@ from iamx.runner.manifest import (
     write_bytes_atomic,
     write_text_atomic,
 )
-from iamx.runner.progress import RunProgress, SweepDisplay, read_progress
+from iamx.runner.progress import RunProgress, SweepDisplay, format_duration, read_progress
 
 __all__ = [
     "ConfigChanged",
@@ -583,7 +583,9 @@ def _finish(
             ret += "".join(f", MR {m} {e['r_episode']['mean']:.2f}" for m, e in played.items())
         # "done in 15m" after a resume would read as the run's time: say where the attempt began
         resumed = p is not None and p != before and p.resumed_from is not None
-        took = _duration(outcome.wall_s) + (f" (from step {p.resumed_from:,})" if resumed else "")
+        took = format_duration(outcome.wall_s) + (
+            f" (from step {p.resumed_from:,})" if resumed else ""
+        )
         display.event(f"[{n_done}/{total}] {rid} done in {took}{ret}")
         return False
     if missing and _finished(run_dir):
@@ -605,12 +607,6 @@ def _finish(
         return True
     display.event(f"{rid} FAILED ({why}): {last}\n  see {run_dir / 'train.log'}")
     return False
-
-
-def _duration(seconds: float) -> str:
-    m, s = divmod(int(round(seconds)), 60)
-    h, m = divmod(m, 60)
-    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s" if m else f"{s}s"
 
 
 def _on_sigterm() -> Any:
@@ -694,7 +690,7 @@ def sweep_main(grid_path: str, options: SweepOptions, *, stream: TextIO | None =
         return EXIT_REFUSED
     if options.dry_run:
         return EXIT_OK
-    took = _duration(result.wall_s)
+    took = format_duration(result.wall_s)
     if result.interrupted:
         print(
             f"interrupted after {took}: {len(result.done)}/{result.total} runs done; run the "
