@@ -22,6 +22,12 @@ separates a policy that mines slowly from one that mines at full speed and then 
 `--table` prints one row per run instead: what its steps went to (STEP_KINDS), to set policies
 side by side. A game pays 1 per accepted HARVEST or RETURN, so 40 in 200 steps needs a fifth of
 the steps there; a policy that spends its steps elsewhere runs out of time before its pile does.
+
+`--map PATH` plays the policy on another μRTS map of its run's size instead of its own: a probe
+of what the policy reads, not a change to any run. `experiments/maps/` holds the study's 24x24
+map with its near pile at 3 and at 23 instead of 20, which tell a policy that stops at a pile
+reading of 3 (the last bin edge, SPEC A.7) from one that stops after 17 loads or runs out of
+time: it scores 0 on the first and 40 on the second.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from iamx.envs.description import resolve_env
+from iamx.envs.maps import MapError
 from iamx.learn.ppo import load_policy
 
 TYPES = ("NONE", "MOVE", "HARVEST", "RETURN", "PRODUCE", "ATTACK")
@@ -89,6 +97,7 @@ class Census:
     resources_left: list[list[int]]  # per game, each Resource cell's amount at the last step
     piles: dict[int, np.ndarray]  # Resource cell -> its amount before each step, (steps, games)
     kinds: Counter[str]  # steps by STEP_KINDS
+    game_map: str | None = None  # --map: the map played instead of the run's own
 
 
 # --piles: 4 and 3 are the two sides of the resources plane's last bin edge (SPEC A.7: 0, 1, 2,
@@ -104,11 +113,42 @@ def first_steps(amounts: np.ndarray, levels: tuple[int, ...] = LEVELS) -> dict[i
     }
 
 
-def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic: bool) -> Census:
-    """Play `games` games of `steps` steps of the run's policy and sort its orders."""
+def census(
+    run_dir: str,
+    steps: int,
+    games: int,
+    *,
+    masked: bool,
+    deterministic: bool,
+    game_map: str | None = None,
+) -> Census:
+    """Play `games` games of `steps` steps of the run's policy and sort its orders; on
+    `game_map` (a μRTS map of the run's size) instead of the run's own map if given."""
     trainer = load_policy(run_dir)
     if trainer.desc.kind != "microrts":
         raise SystemExit(f"{run_dir}: a μRTS run is needed (this one is {trainer.desc.kind})")
+    if game_map is not None:
+        cfg = trainer.cfg
+        try:
+            other = resolve_env(
+                game_map,
+                kwargs=cfg.env_kwargs,
+                mask_source=None if cfg.mask_source == "auto" else cfg.mask_source,
+                solve_threshold=cfg.solve_threshold,
+                first_threshold=cfg.first_threshold,
+            )
+        except MapError as e:  # names the file and what is wrong with it
+            raise SystemExit(str(e)) from None
+        if other.kind != "microrts" or other.map_hw != trainer.desc.map_hw:
+            h, w = trainer.desc.map_hw
+            got = "x".join(map(str, other.map_hw)) if other.map_hw else other.kind
+            raise SystemExit(
+                f"{game_map}: the policy of {run_dir} plays {h}x{w} μRTS maps only (its network's "
+                f"input), and this map is {got}"
+            )
+        # make_env builds its games from the description; the policy and its observation
+        # normalizer stay the run's own.
+        trainer.desc = other
     env = trainer.make_env(games, seed=0)
     obs, _ = env.reset()
     source: Counter[str] = Counter()
@@ -171,6 +211,7 @@ def census(run_dir: str, steps: int, games: int, *, masked: bool, deterministic:
         left,
         {int(cell): amounts[:, :, i] for i, cell in enumerate(piles)},
         kinds,
+        game_map,
     )
 
 
@@ -178,7 +219,8 @@ def format_census(c: Census, *, timeline: bool = False, piles: bool = False) -> 
     total = c.steps * c.games
     how = "masked, as in training" if c.masked else "mask removed, as in MR"
     pick = "greedy" if c.deterministic else "sampled"
-    lines = [f"{c.run_dir}: {c.steps} steps x {c.games} games, {how}, {pick}"]
+    on = f", on {c.game_map}" if c.game_map else ""
+    lines = [f"{c.run_dir}: {c.steps} steps x {c.games} games, {how}, {pick}{on}"]
     lines.append("  source cell            share")
     for name, n in c.source.most_common():
         lines.append(f"  {name:20s} {100 * n / total:6.1f} %")
@@ -227,7 +269,10 @@ def format_table(censuses: list[Census]) -> str:
     width = max(len(c.run_dir) for c in censuses)
     labels = {"MOVE": "MOVE ok", "HARVEST+RETURN": "H+R ok"}  # accepted orders only
     head = " ".join(f"{labels.get(k, k):>7s}" for k in STEP_KINDS)
-    lines = [f"share of the steps (%), {first.steps} steps x {first.games} games, {how}, {pick}"]
+    on = f", on {first.game_map}" if first.game_map else ""
+    lines = [
+        f"share of the steps (%), {first.steps} steps x {first.games} games, {how}, {pick}{on}"
+    ]
     lines.append(f"{'run':{width}s} {'reward':>6s} {head}")
     for c in censuses:
         total = c.steps * c.games
@@ -252,6 +297,9 @@ def main() -> None:
     parser.add_argument(
         "--table", action="store_true", help="one row per run: what its steps went to"
     )
+    parser.add_argument(
+        "--map", help="play on this μRTS map (of the run's size) instead of the run's own"
+    )
     args = parser.parse_args()
     found = []
     for run in args.runs:
@@ -259,7 +307,12 @@ def main() -> None:
         # games are the same whatever runs are listed before it (a seed set here is overwritten).
         found.append(
             census(
-                run, args.steps, args.games, masked=args.masked, deterministic=args.deterministic
+                run,
+                args.steps,
+                args.games,
+                masked=args.masked,
+                deterministic=args.deterministic,
+                game_map=args.map,
             )
         )
         if not args.table:

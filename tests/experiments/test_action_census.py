@@ -130,3 +130,43 @@ def test_table_counts_the_timelines_steps(penalty_001_game):
     assert row[0] == run and float(row[1]) == 33 * 200 / 80
     shares = dict(zip(census.STEP_KINDS, map(float, row[2:]), strict=True))
     assert shares == pytest.approx({k: 100 * c.kinds[k] / 80 for k in census.STEP_KINDS}, abs=0.05)
+
+
+def _near_pile_at(tmp_path, amount):
+    """The study's 10x10 map with its near pile (0,0) at `amount` instead of 20."""
+    text = (ROOT / "iamx" / "envs" / "maps" / "basesWorkers10x10.xml").read_text()
+    old = 'x="0" y="0" resources="20"'
+    assert text.count(old) == 1
+    path = tmp_path / f"near{amount}.xml"
+    path.write_text(text.replace(old, f'x="0" y="0" resources="{amount}"'))
+    return str(path)
+
+
+def test_on_another_map_the_policy_plays_that_map(tmp_path):
+    # penalty-0.01 s1 stops when its pile reads 3 (the test above: 17 harvests from 20, the last
+    # load never returned): started at 23 it harvests 20 and stops at 3 again, started at 3 it
+    # mines none. What it stops at is the reading, not a count of loads or the clock.
+    run = str(RUNS / "penalty-0.01__10x10__s1")
+    more = _near_pile_at(tmp_path, 23)
+    c = census.census(run, 120, 1, masked=False, deterministic=True, game_map=more)
+    near, far = c.piles.values()
+    assert near[0, 0] == 23 and (far == 20).all()
+    assert c.timeline == "MHMR" * 19 + "MH" + "." * 42
+    assert c.reward == 39 and c.resources_left == [[3, 20]]
+    assert census.format_census(c).splitlines()[0].endswith(f"greedy, on {more}")
+    c = census.census(
+        run, 80, 1, masked=False, deterministic=True, game_map=_near_pile_at(tmp_path, 3)
+    )
+    assert c.reward == 0 and c.resources_left == [[3, 20]]
+
+
+def test_a_map_of_another_size_is_refused_by_name():
+    with pytest.raises(SystemExit, match=r"plays 10x10 μRTS maps only .* this map is 4x4"):
+        census.census(
+            str(RUNS / "off-piam__10x10__s1"),
+            10,
+            1,
+            masked=False,
+            deterministic=True,
+            game_map=str(ROOT / "iamx" / "envs" / "maps" / "basesWorkers4x4.xml"),
+        )
