@@ -38,7 +38,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from iamx.envs.description import resolve_env
 from iamx.envs.maps import MapError
 from iamx.learn.ppo import load_policy
 
@@ -127,16 +126,10 @@ def census(
     trainer = load_policy(run_dir)
     if trainer.desc.kind != "microrts":
         raise SystemExit(f"{run_dir}: a μRTS run is needed (this one is {trainer.desc.kind})")
+    other = None
     if game_map is not None:
-        cfg = trainer.cfg
         try:
-            other = resolve_env(
-                game_map,
-                kwargs=cfg.env_kwargs,
-                mask_source=None if cfg.mask_source == "auto" else cfg.mask_source,
-                solve_threshold=cfg.solve_threshold,
-                first_threshold=cfg.first_threshold,
-            )
+            other = trainer.describe(game_map)
         except MapError as e:  # names the file and what is wrong with it
             raise SystemExit(str(e)) from None
         if other.kind != "microrts" or other.map_hw != trainer.desc.map_hw:
@@ -146,10 +139,8 @@ def census(
                 f"{game_map}: the policy of {run_dir} plays {h}x{w} μRTS maps only (its network's "
                 f"input), and this map is {got}"
             )
-        # make_env builds its games from the description; the policy and its observation
-        # normalizer stay the run's own.
-        trainer.desc = other
-    env = trainer.make_env(games, seed=0)
+    # on `other`'s map if given; the policy and its observation normalizer stay the run's own
+    env = trainer.make_env(games, seed=0, desc=other)
     obs, _ = env.reset()
     source: Counter[str] = Counter()
     orders: Counter[tuple[str, bool]] = Counter()

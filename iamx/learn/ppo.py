@@ -162,13 +162,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
 
         # -- the environment, resolved once: everything below reads this description --------
-        self.desc: EnvDescription = resolve_env(
-            cfg.map,
-            kwargs=cfg.env_kwargs,
-            mask_source=None if cfg.mask_source == "auto" else cfg.mask_source,
-            solve_threshold=cfg.solve_threshold,
-            first_threshold=cfg.first_threshold,
-        )
+        self.desc: EnvDescription = self.describe(cfg.map)
         desc = self.desc
         self.mr_enabled = cfg.mr_eval and self.variant.mr_eval
         # training games and the (separate) masking-removed evaluation's; distinct seeds for
@@ -214,12 +208,32 @@ class Trainer:
         self.next_obs: np.ndarray | None = None
         self.recent_returns: deque[float] = deque(maxlen=10)
 
-    def make_env(self, num_envs: int, *, seed: int | None = None, **kwargs: Any) -> Any:
-        """`num_envs` games of this run's environment, SAME_STEP autoreset."""
-        if self.desc.kind == "microrts":
+    def describe(self, source: str) -> EnvDescription:
+        """`source` resolved with this run's env settings (kwargs, mask source, thresholds)."""
+        cfg = self.cfg
+        return resolve_env(
+            source,
+            kwargs=cfg.env_kwargs,
+            mask_source=None if cfg.mask_source == "auto" else cfg.mask_source,
+            solve_threshold=cfg.solve_threshold,
+            first_threshold=cfg.first_threshold,
+        )
+
+    def make_env(
+        self,
+        num_envs: int,
+        *,
+        seed: int | None = None,
+        desc: EnvDescription | None = None,
+        **kwargs: Any,
+    ) -> Any:
+        """`num_envs` games of this run's environment (or of `desc`, one `describe` gave, to
+        play the run's policy elsewhere), SAME_STEP autoreset."""
+        desc = self.desc if desc is None else desc
+        if desc.kind == "microrts":
             kwargs.setdefault("mask_mode", self.cfg.mask_mode)
         return make_vec_env(
-            self.desc, num_envs, seed=seed, vectorization=self.cfg.vectorization, **kwargs
+            desc, num_envs, seed=seed, vectorization=self.cfg.vectorization, **kwargs
         )
 
     def _networks(self) -> ActorCritic:
