@@ -24,19 +24,41 @@ import numpy as np
 LEARNER = "player_0"
 
 
+def _make_classic(game: str) -> Any:
+    """A classic game's AEC env by its module name (``connect_four_v3``).
+
+    PettingZoo 1.28 makes its games from a registry (``classic/connect_four-v3``) and warns that
+    importing ``pettingzoo.classic.connect_four_v3`` is deprecated and will be removed; both give
+    the same env (one entry point). Releases before the registry have only the module.
+    """
+    try:
+        import pettingzoo
+    except ImportError as e:
+        raise ImportError(
+            f"{game}: PettingZoo's classic games are needed (pip install 'iamx[zoo]'): {e}"
+        ) from None
+    if not hasattr(pettingzoo, "make"):
+        try:
+            return importlib.import_module(f"pettingzoo.classic.{game}").env()
+        except ImportError as e:
+            raise ImportError(f"{game}: not a PettingZoo classic game here: {e}") from None
+    name, _, version = game.rpartition("_v")
+    env_id = f"classic/{name}-v{version}"
+    try:
+        return pettingzoo.make("aec", env_id)
+    except Exception as e:  # the registry's own errors (unknown name, failed import)
+        raise ImportError(
+            f"{game}: PettingZoo cannot make {env_id!r} (pip install 'iamx[zoo]'): {e}"
+        ) from None
+
+
 class VsRandomOpponent(gym.Env):
     """A PettingZoo AEC classic game (e.g. ``connect_four_v3``) seen from its first seat."""
 
     metadata = {"render_modes": []}
 
     def __init__(self, game: str = "connect_four_v3") -> None:
-        try:
-            module = importlib.import_module(f"pettingzoo.classic.{game}")
-        except ImportError as e:
-            raise ImportError(
-                f"{game}: PettingZoo's classic games are needed (pip install 'iamx[zoo]'): {e}"
-            ) from None
-        self.game = module.env()
+        self.game = _make_classic(game)
         self.observation_space = self.game.observation_space(LEARNER)
         self.action_space = self.game.action_space(LEARNER)
 

@@ -1,5 +1,8 @@
 """Connect Four against a random opponent (iamx.envs.zoo): PettingZoo's rules, one seat."""
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 
@@ -45,3 +48,13 @@ def test_a_game_ends_with_the_winner_rewarded():
             obs, reward, terminated, truncated, _ = env.step(action)
         outcomes.append(reward)
     assert set(outcomes) <= {-1.0, 0.0, 1.0} and 1.0 in outcomes and -1.0 in outcomes
+
+
+def test_makes_the_game_without_pettingzoos_deprecated_module_import():
+    # PettingZoo 1.28 warns, on importing pettingzoo.classic.connect_four_v3, that this API
+    # will be removed; a fresh interpreter, since the warning fires once, at first import.
+    code = "import gymnasium as gym, iamx; gym.make('iamx/ConnectFourVsRandom-v0').reset(seed=0)"
+    deprecated = "error:The old environment creation API:DeprecationWarning"
+    cmd = [sys.executable, "-W", deprecated, "-c", code]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
