@@ -168,7 +168,9 @@ def test_checkpoint_is_data_only(tmp_path):
             return (os.system, ("echo pwned > " + str(tmp_path / "pwned"),))
 
     evil = tmp_path / "evil.pt"
-    evil.write_bytes(pickle.dumps({"model": Evil()}))
+    # protocol 2, the one torch.save writes: a file that looks like a checkpoint in every way
+    # but its payload (a newer protocol only adds torch's warning about the protocol)
+    evil.write_bytes(pickle.dumps({"model": Evil()}, protocol=2))
     with pytest.raises(CheckpointError, match="not a loadable iamx checkpoint"):
         load_checkpoint(evil)
     assert not (tmp_path / "pwned").exists()
