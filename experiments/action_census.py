@@ -23,6 +23,12 @@ separates a policy that mines slowly from one that mines at full speed and then 
 side by side. A game pays 1 per accepted HARVEST or RETURN, so 40 in 200 steps needs a fifth of
 the steps there; a policy that spends its steps elsewhere runs out of time before its pile does.
 
+`--start` also prints where the unmasked policy's unit choice (the action's source cell) puts
+its probability at the map's first state, by what the cell holds. Every game starts there and,
+with its mask removed, stays there until the policy picks an own unit: a policy that mines
+once started can still score 0 because it almost never starts. The valid masses of the run's
+log (`valid_mass_c0`) average over the states its masked play visits, so they miss this.
+
 `--map PATH` plays the policy on another μRTS map of its run's size instead of its own: a probe
 of what the policy reads, not a change to any run. `experiments/maps/` holds the study's 24x24
 map with its near pile at 3 and at 23 instead of 20, which tell a policy that stops at a pile
@@ -34,12 +40,14 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from iamx.envs.maps import MapError
-from iamx.learn.ppo import load_policy
+from iamx.envs.vector import MiningVecEnv
+from iamx.learn.ppo import Trainer, load_policy, padded_log_probs
 
 TYPES = ("NONE", "MOVE", "HARVEST", "RETURN", "PRODUCE", "ATTACK")
 UNITS = ("empty", "Resource", "Base", "Barracks", "Worker", "Light", "Heavy", "Ranged")
@@ -75,6 +83,32 @@ def step_kind(source: str, order: str | None, ok: bool) -> str:
 _PARAMS = {1: ((2, 6),), 2: ((3, 10),), 3: ((4, 14),), 4: ((5, 18), (6, 22)), 5: ((7, 29),)}
 
 
+def source_name(raw: np.ndarray, unit: np.ndarray, cell: int) -> str:
+    """What a source cell holds, for one game: `raw` its planes (hp, res, owner+1, type+1, act)
+    as (5, cells), `unit` its unit action masks (a row with nothing legal: a busy unit)."""
+    owner, kind = raw[2, cell], raw[3, cell]
+    if kind == 0 or kind == 1 or owner == 2:
+        return UNITS[kind] if owner != 2 else "enemy unit"
+    if not unit[cell].any():
+        return "own unit, busy"
+    return f"own {UNITS[kind]}, idle"
+
+
+def start_choice(trainer: Trainer, env: MiningVecEnv, obs: np.ndarray) -> dict[str, float]:
+    """Game 0's unmasked unit choice (component 0, what MR samples from) at the current state,
+    summed by what each cell holds."""
+    with torch.no_grad():
+        logits = trainer.model.logits(trainer._net_input(obs))
+        log_p, _ = padded_log_probs(trainer.layout, logits, None, trainer.cfg.mask_form)
+    raw = env.raw_observation().reshape(obs.shape[0], 5, -1)[0]
+    unit = env.unit_action_masks()[0]
+    p = log_p[0, 0, : raw.shape[1]].exp().cpu().numpy()
+    share: Counter[str] = Counter()
+    for cell, q in enumerate(p):
+        share[source_name(raw, unit, cell)] += float(q)
+    return dict(share.most_common())
+
+
 def accepted(row: np.ndarray, action: np.ndarray) -> bool:
     """Whether an own idle unit's order is legal: its type, and each parameter that type reads."""
     kind = int(action[1])
@@ -97,6 +131,8 @@ class Census:
     piles: dict[int, np.ndarray]  # Resource cell -> its amount before each step, (steps, games)
     kinds: Counter[str]  # steps by STEP_KINDS
     game_map: str | None = None  # --map: the map played instead of the run's own
+    # --start: game 0's unmasked unit choice at the first state, by what the cell holds
+    start: dict[str, float] = field(default_factory=dict)
 
 
 # --piles: 4 and 3 are the two sides of the resources plane's last bin edge (SPEC A.7: 0, 1, 2,
@@ -142,6 +178,7 @@ def census(
     # on `other`'s map if given; the policy and its observation normalizer stay the run's own
     env = trainer.make_env(games, seed=0, desc=other)
     obs, _ = env.reset()
+    start = start_choice(trainer, env, obs)
     source: Counter[str] = Counter()
     orders: Counter[tuple[str, bool]] = Counter()
     kinds: Counter[str] = Counter()
@@ -160,16 +197,11 @@ def census(
         actions = trainer.act(env, obs, mask_removed=not masked, deterministic=deterministic)
         for g, a in enumerate(actions.cpu().numpy()):
             cell = int(a[0])
-            owner, kind = raw[g, 2, cell], raw[g, 3, cell]
+            name = source_name(raw[g], unit[g], cell)
             order, ok = None, False
-            if kind == 0 or kind == 1 or owner == 2:
-                name = UNITS[kind] if owner != 2 else "enemy unit"
-                letter = PICKED[name]
-            elif not unit[g, cell].any():
-                name = "own unit, busy"
+            if not name.endswith(", idle"):
                 letter = PICKED[name]
             else:
-                name = f"own {UNITS[kind]}, idle"
                 ok = accepted(unit[g, cell], a)
                 order = TYPES[int(a[1])]
                 orders[(order, ok)] += 1
@@ -203,10 +235,13 @@ def census(
         {int(cell): amounts[:, :, i] for i, cell in enumerate(piles)},
         kinds,
         game_map,
+        start,
     )
 
 
-def format_census(c: Census, *, timeline: bool = False, piles: bool = False) -> str:
+def format_census(
+    c: Census, *, timeline: bool = False, piles: bool = False, start: bool = False
+) -> str:
     total = c.steps * c.games
     how = "masked, as in training" if c.masked else "mask removed, as in MR"
     pick = "greedy" if c.deterministic else "sampled"
@@ -228,6 +263,9 @@ def format_census(c: Census, *, timeline: bool = False, piles: bool = False) -> 
         f"  per 200 steps: reward {c.reward * scale:.1f}; a_null, a_busy, a_owner "
         + ", ".join(f"{x * scale:.1f}" for x in c.invalid)
     )
+    if start:
+        lines.append("  at the first state, the unmasked unit choice (what MR samples from):")
+        lines += [f"    {name:20s} {100 * q:8.3f} %" for name, q in c.start.items()]
     if timeline:
         lines.append(
             "  game 0, step by step (MOVE HARVEST RETURN ...: an own idle unit's order, lower "
@@ -286,6 +324,9 @@ def main() -> None:
         "--piles", action="store_true", help="also when each mined pile reaches 15, 10, ... 0"
     )
     parser.add_argument(
+        "--start", action="store_true", help="also the unmasked unit choice at the first state"
+    )
+    parser.add_argument(
         "--table", action="store_true", help="one row per run: what its steps went to"
     )
     parser.add_argument(
@@ -307,7 +348,9 @@ def main() -> None:
             )
         )
         if not args.table:
-            print(format_census(found[-1], timeline=args.timeline, piles=args.piles))
+            print(
+                format_census(found[-1], timeline=args.timeline, piles=args.piles, start=args.start)
+            )
     if args.table:
         print(format_table(found))
 

@@ -170,3 +170,20 @@ def test_a_map_of_another_size_is_refused_by_name():
             deterministic=True,
             game_map=str(ROOT / "iamx" / "envs" / "maps" / "basesWorkers4x4.xml"),
         )
+
+
+@pytest.mark.parametrize(
+    ("run", "first"), [("off-piam__10x10__s1", "own Worker, idle"), ("on-piam__10x10__s2", "empty")]
+)
+def test_start_choice_is_the_distribution_greedy_play_starts_from(run, first):
+    # Greedy without its mask, off-piam s1 mines (40.0) and on-piam s2 picks an empty cell at
+    # every step (a_null 200.0): the first state's unmasked unit choice, by what each cell holds,
+    # is a distribution whose most likely kind is the one greedy play picks at step 0.
+    c = census.census(str(RUNS / run), 1, 1, masked=False, deterministic=True)
+    assert sum(c.start.values()) == pytest.approx(1.0, abs=1e-5)
+    assert set(c.start) <= {"empty", "Resource", "enemy unit", "own Worker, idle", "own Base, idle"}
+    assert max(c.start, key=c.start.get) == first
+    assert c.source == {first: 1}
+    text = census.format_census(c, start=True)
+    assert f"    {first:20s} {100 * c.start[first]:8.3f} %" in text.splitlines()
+    assert "at the first state" not in census.format_census(c)
