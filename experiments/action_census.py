@@ -43,11 +43,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from iamx.envs.maps import MapError
 from iamx.envs.vector import MiningVecEnv
-from iamx.learn.ppo import Trainer, load_policy, padded_log_probs
+from iamx.learn.ppo import Trainer, load_policy
 
 TYPES = ("NONE", "MOVE", "HARVEST", "RETURN", "PRODUCE", "ATTACK")
 UNITS = ("empty", "Resource", "Base", "Barracks", "Worker", "Light", "Heavy", "Ranged")
@@ -97,9 +96,7 @@ def source_name(raw: np.ndarray, unit: np.ndarray, cell: int) -> str:
 def start_choice(trainer: Trainer, env: MiningVecEnv, obs: np.ndarray) -> dict[str, float]:
     """Game 0's unmasked unit choice (component 0, what MR samples from) at the current state,
     summed by what each cell holds."""
-    with torch.no_grad():
-        logits = trainer.model.logits(trainer._net_input(obs))
-        log_p, _ = padded_log_probs(trainer.layout, logits, None, trainer.cfg.mask_form)
+    log_p = trainer.log_probs(env, obs, mask_removed=True)
     raw = env.raw_observation().reshape(obs.shape[0], 5, -1)[0]
     unit = env.unit_action_masks()[0]
     p = log_p[0, 0, : raw.shape[1]].exp().cpu().numpy()

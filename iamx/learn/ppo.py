@@ -727,12 +727,17 @@ class Trainer:
     ) -> torch.Tensor:
         """Actions (N, 8) of the trained policy without learning: the unmasked π if
         `mask_removed` (or the variant never samples masked), else the masked π^ϖ."""
+        log_p = self.log_probs(env, obs, mask_removed=mask_removed)
+        with torch.no_grad():
+            return log_p.argmax(dim=-1) if deterministic else gumbel_sample(log_p)
+
+    def log_probs(self, env: MiningVecEnv, obs: np.ndarray, *, mask_removed: bool) -> torch.Tensor:
+        """Per-component log-probabilities (N, 8, max dim) of the policy `act` plays from."""
         use_mask = self.variant.sample_masked and not mask_removed
         with torch.no_grad():
             logits = self.model.logits(self._net_input(obs))
             masks = torch.as_tensor(env.action_masks(), device=self.device) if use_mask else None
-            log_p, _ = padded_log_probs(self.layout, logits, masks, self.cfg.mask_form)
-            return log_p.argmax(dim=-1) if deterministic else gumbel_sample(log_p)
+            return padded_log_probs(self.layout, logits, masks, self.cfg.mask_form)[0]
 
     # ---- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
