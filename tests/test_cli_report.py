@@ -8,6 +8,7 @@ import csv
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -114,7 +115,7 @@ def test_report_two_folders_is_one_table_by_map(folders, tmp_path, capsys):
     assert main(["report", str(small), str(large), "--out", str(out)]) == 0
     assert capsys.readouterr().out == f"wrote {out}\n"
     md = out.read_text(encoding="utf-8")
-    assert md.count("## Table 2") == 1
+    assert md.count("## Table 2\n") == 1  # one Table 2 (and its across-maps view)
     assert "from 2 results folders: `paper-4x4` (4 runs), `paper-10x10` (2 runs)" in md
     rows = table_rows(md)
     header = md.split("## Table 2\n")[1].split("| algorithm |")[1].splitlines()[0]
@@ -140,6 +141,39 @@ def test_report_two_folders_is_one_table_by_map(folders, tmp_path, capsys):
     names = sorted(p.name for p in out.parent.glob("*.png"))
     assert names == ["approx_kl.png", "mr_returns.png", "returns.png"]
     assert "](returns.png)" in md and "](mr_returns.png)" in md
+
+
+def test_table2_across_maps_sets_each_metric_map_beside_map(folders, tmp_path, capsys):
+    small, large = folders
+    out = tmp_path / "REPORT.md"
+    assert main(["report", str(small), str(large), "--out", str(out)]) == 0
+    md = out.read_text(encoding="utf-8")
+    table2 = table_rows(md)
+    part = md.split("## Table 2 across maps\n", 1)[1].split("\n## ", 1)[0]
+    tables = {}
+    blocks = re.split(r"^\*\*(\w+)\*\*$", part, flags=re.M)  # [caption, title, body, ...]
+    for title, body in zip(blocks[1::2], blocks[2::2], strict=True):
+        lines = [line for line in body.splitlines() if line.startswith("| ")]
+        assert [c.strip() for c in lines[0].strip("|").split("|")] == ["algorithm", "4x4", "10x10"]
+        tables[title] = {
+            cells[0]: cells[1:]
+            for cells in ([c.strip() for c in line.strip("|").split("|")] for line in lines[1:])
+        }
+    assert list(tables) == ["r_episode", "a_invalid", "t_solve"]
+    # The same cells as Table 2's by-map layout, transposed: metric i of map j sits at column
+    # 1 + 7 j + i there.
+    for title, rows in tables.items():
+        i = METRICS.index(title)
+        for label, cells in rows.items():
+            assert cells == [table2[label][1 + i], table2[label][1 + len(METRICS) + i]]
+    assert tables["r_episode"]["on-piam"] == ["41.50 ± 0.71 (2)", "30.00 ± 14.14 (2)"]
+    assert tables["r_episode"]["penalty-0.1"] == ["39.00 ± 0.00 (2)", "–"]
+    # An evaluation has no t_solve: its rows are left out of that table only.
+    assert list(tables["t_solve"]) == ["on-piam", "on-piam-MR", "penalty-0.1"]
+    assert list(tables["a_invalid"]) == list(table2)
+    # One folder of one map: nothing to set beside.
+    assert main(["report", str(small)]) == 0
+    assert "## Table 2 across maps" not in capsys.readouterr().out
 
 
 def test_report_plots_have_a_panel_per_map(folders, tmp_path, capsys):

@@ -42,6 +42,7 @@ from iamx.report.metrics import (
 )
 from iamx.report.plots import RunCurves, run_curves, write_plots
 from iamx.report.table import (
+    across_maps_markdown,
     check_normalize,
     iqm_markdown,
     pooled_iqm_markdown,
@@ -503,7 +504,8 @@ def report_markdown(
     command: str | None = None,
 ) -> str:
     """The markdown report of `loaded`: the `command` that made it, grid progress (`progress`,
-    by default `grid_progress` of `loaded`, silently), Table 2, IQM per environment (and with
+    by default `grid_progress` of `loaded`, silently), Table 2 (and over several maps, Table 2
+    across maps: its cells one metric at a time), IQM per environment (and with
     `normalize` "threshold", IQM over environments of normalized returns), figures, runs,
     skipped runs.
 
@@ -545,6 +547,8 @@ def report_markdown(
         lines += ["## Grid progress", "", grid_progress_markdown(progress)]
     if metrics:
         lines += ["## Table 2", "", table2_markdown(metrics, by_map=sources is not None)]
+        if len({m.map for m in metrics}) > 1:
+            lines += ["## Table 2 across maps", "", across_maps_markdown(metrics)]
         lines += ["## IQM per environment", "", iqm_markdown(metrics, normalize=normalize)]
         if normalize == "threshold":
             lines += ["## IQM over environments", "", pooled_iqm_markdown(metrics)]

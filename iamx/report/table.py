@@ -490,14 +490,10 @@ def table2_markdown(metrics: Sequence[RunMetrics], *, by_map: bool = False) -> s
     rows = table2_rows(metrics)
     body = []
     if by_map:
-        maps = sorted({row.map for row in rows}, key=map_sort_key)
-        by_label: dict[tuple[str, int], dict[str, TableRow]] = {}
-        for row in rows:
-            by_label.setdefault((row.algo, row.kind), {})[row.map] = row
+        maps = _maps(rows)
         header = ["algorithm", *(f"{m} {c}" for m in maps for c in COLUMNS)]
-        for key in sorted(by_label, key=lambda k: (algo_sort_key(k[0]), k[1])):
-            per_map = by_label[key]
-            line = [next(iter(per_map.values())).label]
+        for label, per_map in _by_label(rows):
+            line = [label]
             for m in maps:
                 row = per_map.get(m)
                 if row is None:
@@ -519,6 +515,60 @@ def table2_markdown(metrics: Sequence[RunMetrics], *, by_map: bool = False) -> s
         envs=[m.env for m in metrics],
     )
     lines = [caption, "", *_markdown_table(header, body), *_footnotes(rows)]
+    return "\n".join(lines) + "\n"
+
+
+def _maps(rows: Sequence[TableRow]) -> list[str]:
+    return sorted({row.map for row in rows}, key=map_sort_key)
+
+
+def _by_label(rows: Sequence[TableRow]) -> list[tuple[str, dict[str, TableRow]]]:
+    """(label, {map: row}) per algorithm and row kind, in table order: the rows of the by-map
+    layouts, one line per label spanning every map."""
+    by_key: dict[tuple[str, int], dict[str, TableRow]] = {}
+    for row in rows:
+        by_key.setdefault((row.algo, row.kind), {})[row.map] = row
+    return [
+        (next(iter(by_key[key].values())).label, by_key[key])
+        for key in sorted(by_key, key=lambda k: (algo_sort_key(k[0]), k[1]))
+    ]
+
+
+ACROSS_MAPS_COLUMNS = ("r_episode", "a_invalid", "t_solve")
+"""The metrics `across_maps_markdown` sets map beside map: the study's claims about scale are
+about return (with and without the mask), invalid actions and time to solve."""
+
+
+def across_maps_markdown(metrics: Sequence[RunMetrics]) -> str:
+    """Table 2 one metric at a time (`ACROSS_MAPS_COLUMNS`), one column per map in order of
+    size, so that each variant's line reads as the map grows: the same cells as Table 2's (and
+    its marks), only transposed. The t_solve table leaves out the evaluation rows, whose
+    t_solve never applies."""
+    paper_compat = paper_compat_mode(metrics)
+    rows = table2_rows(metrics)
+    maps = _maps(rows)
+    lines = [
+        "**Table 2 across maps.** Table 2's cells, one metric at a time, with one column per map "
+        "(smallest first), so each variant's line reads as the map grows; – where a variant has "
+        "no such row on a map. The t_solve table leaves out the evaluation rows (an evaluation "
+        "of one policy has no time to solve).",
+    ]
+    for column in ACROSS_MAPS_COLUMNS:
+        body = []
+        for label, per_map in _by_label(rows):
+            if column in TIME_COLUMNS and all(isinstance(r, EvalRow) for r in per_map.values()):
+                continue
+            line = [label]
+            for m in maps:
+                row = per_map.get(m)
+                line.append(
+                    "–"
+                    if row is None
+                    else cells_of(row, paper_compat=paper_compat)[column] + _marks([row])
+                )
+            body.append(line)
+        lines += ["", f"**{column}**", "", *_markdown_table(["algorithm", *maps], body)]
+    lines += _footnotes(rows)
     return "\n".join(lines) + "\n"
 
 

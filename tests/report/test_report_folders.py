@@ -45,7 +45,7 @@ def two_maps(tmp_path):
 
 def test_one_table_with_a_column_group_per_map(two_maps):
     md = build_report(list(two_maps), on_warning=None)
-    assert md.count("## Table 2") == 1
+    assert md.count("## Table 2\n") == 1
     assert (
         "6 runs (0 partial), 0 skipped, from 2 results folders: `paper-4x4` (3 runs), "
         "`paper 10x10` (3 runs)." in md
