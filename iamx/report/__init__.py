@@ -34,7 +34,7 @@ from iamx.report.metrics import (
     summary_text,
 )
 from iamx.report.stats import Interval, iqm, iqm_ci, stratified_bootstrap
-from iamx.report.table import runs_csv, table2_markdown
+from iamx.report.table import across_maps_markdown, runs_csv, table2_markdown
 
 __all__ = [
     "EnvInfo",
@@ -46,6 +46,7 @@ __all__ = [
     "ReportError",
     "RunConfig",
     "RunMetrics",
+    "across_maps_markdown",
     "build_report",
     "compute_metrics",
     "iqm",

@@ -17,8 +17,10 @@ penalty-0.1, then any other algorithm by name.
 Two layouts of the same rows and cells: "long" (one row per algorithm and map, the columns the
 metrics; the layout of a single results folder) and "by map" (one row per algorithm, one group
 of metric columns per map, as the study's Table 2 sets its maps side by side; the layout of a
-report over several results folders). Everything here is a pure function of the `RunMetrics`
-given, so the output is deterministic.
+report over several results folders); over several maps, "across maps" sets Table 2's
+r_episode, a_invalid and t_solve cells again, one small table per metric with one column per
+map. Everything here is a pure function of the `RunMetrics` given, so the output is
+deterministic.
 """
 
 from __future__ import annotations
