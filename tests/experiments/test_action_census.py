@@ -1,27 +1,13 @@
 """experiments/action_census.py on committed runs: its sorting of orders agrees with the engine."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.experiments import ROOT, load_script
+
 RUNS = ROOT / "results" / "paper-10x10"
 
-
-def _census():
-    spec = importlib.util.spec_from_file_location(
-        "action_census", ROOT / "experiments" / "action_census.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-census = _census()
+census = load_script("action_census")
 
 
 def test_accepted_reads_the_parameter_of_the_chosen_type_only():

@@ -1,29 +1,14 @@
 """experiments/drift_probe.py on a committed run: it pairs one snapshot's weights with another's
 observation normaliser, and each number moves only with the part it is given."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import torch
 
 from iamx.learn.checkpoint import load_checkpoint
+from tests.experiments import ROOT, load_script
 
-ROOT = Path(__file__).resolve().parents[2]
 RUN = ROOT / "results" / "paper-10x10" / "penalty-0.01__10x10__s1"
 
-
-def _probe():
-    spec = importlib.util.spec_from_file_location(
-        "drift_probe", ROOT / "experiments" / "drift_probe.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
-
-
-probe = _probe()
+probe = load_script("drift_probe")
 
 
 def test_each_number_moves_only_with_the_part_it_is_given(tmp_path):
