@@ -37,7 +37,7 @@ from iamx.learn.ppo import Trainer, load_policy
 
 @dataclass(frozen=True)
 class Snapshot:
-    name: str
+    path: Path
     update: int
     model: dict[str, torch.Tensor]
     normalizer: dict[str, object] | None
@@ -45,7 +45,7 @@ class Snapshot:
 
 def read_snapshot(path: str | Path) -> Snapshot:
     state = load_checkpoint(Path(path))
-    return Snapshot(Path(path).name, int(state["update"]), state["model"], state["normalizer"])
+    return Snapshot(Path(path), int(state["update"]), state["model"], state["normalizer"])
 
 
 def collect_states(
@@ -91,11 +91,7 @@ def drift_table(
     snaps = sorted((read_snapshot(p) for p in paths), key=lambda s: s.update)
     if len({s.update for s in snaps}) < len(snaps):
         raise SystemExit("two snapshots of the same update: give each update once")
-    trainer = load_policy(run_dir, checkpoint=str(paths[0]))
-    last = snaps[-1]
-    trainer.model.load_state_dict(last.model, strict=False)
-    if trainer.normalizer is not None and last.normalizer is not None:
-        trainer.normalizer.load_state_dict(last.normalizer)
+    trainer = load_policy(run_dir, checkpoint=str(snaps[-1].path))  # the latest plays
     raw, mask = collect_states(trainer, games, steps, every)
     table = {(w.update, n.update): score(trainer, w, n, raw, mask) for w in snaps for n in snaps}
     return snaps, len(raw), table
