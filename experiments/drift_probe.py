@@ -18,7 +18,13 @@ Read along a row (one set of weights, the normaliser changing) and down a column
 normaliser, the weights changing): the drift is in whichever moves the numbers.
 
     python experiments/drift_probe.py results/paper-24x24/penalty-0.1__24x24__s4 \\
-        SNAP_300.pt SNAP_400.pt SNAP_480.pt [--games 8 --steps 200 --every 10]
+        SNAP_300.pt SNAP_400.pt SNAP_480.pt [--games 8 --steps 200 --every 10] [--keep DIR]
+
+A sweep keeps only a run's latest checkpoint, so snapshots are copies of it taken as it is
+rewritten (every `checkpoint_interval` updates). `--keep DIR` writes each snapshot's policy part
+to DIR/update-NNNNN.pt, in policy.pt's format: a checkpoint also holds the optimisers, the RNGs
+and the games' state, so the kept files are small enough to commit beside the table they made,
+and the probe reads them as it reads the checkpoints.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from iamx.learn.checkpoint import load_checkpoint
+from iamx.learn.checkpoint import load_checkpoint, save_checkpoint
 from iamx.learn.distributions import valid_mass
 from iamx.learn.ppo import Trainer, load_policy
 
@@ -97,6 +103,19 @@ def drift_table(
     return snaps, len(raw), table
 
 
+def keep_policies(run_dir: str, paths: list[str], out_dir: str | Path) -> list[Path]:
+    """Each snapshot's policy part (policy.pt's format: the weights but the critic's, the
+    normaliser, the config, the step) as OUT_DIR/update-NNNNN.pt; returns the files written."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    kept = []
+    for path in paths:
+        trainer = load_policy(run_dir, checkpoint=str(path))  # checks it is this run's
+        kept.append(out / f"update-{trainer.update:05d}.pt")
+        save_checkpoint(kept[-1], trainer.policy_state())
+    return kept
+
+
 def probe(run_dir: str, paths: list[str], games: int, steps: int, every: int) -> str:
     snaps, states, table = drift_table(run_dir, paths, games, steps, every)
     head = "".join(f"  n@{n.update:<5d}" for n in snaps)
@@ -120,7 +139,11 @@ def main() -> None:
     parser.add_argument("--games", type=int, default=8, help="games at once (default 8)")
     parser.add_argument("--steps", type=int, default=200, help="steps per game (default 200)")
     parser.add_argument("--every", type=int, default=10, help="keep every n-th step's states")
+    parser.add_argument("--keep", metavar="DIR", help="also write each snapshot's policy to DIR")
     args = parser.parse_args()
+    if args.keep:
+        for path in keep_policies(args.run, args.snapshots, args.keep):
+            print(f"kept {path}")
     torch.manual_seed(0)
     np.random.seed(0)
     print(probe(args.run, args.snapshots, args.games, args.steps, args.every))

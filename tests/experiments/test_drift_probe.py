@@ -1,9 +1,13 @@
 """experiments/drift_probe.py on a committed run: it pairs one snapshot's weights with another's
 observation normaliser, and each number moves only with the part it is given."""
 
+import shutil
+
 import torch
 
 from iamx.learn.checkpoint import load_checkpoint
+from iamx.learn.config import preset_config
+from iamx.learn.ppo import Trainer
 from tests.experiments import ROOT, load_script
 
 RUN = ROOT / "results" / "paper-10x10" / "penalty-0.01__10x10__s1"
@@ -38,3 +42,28 @@ def test_each_number_moves_only_with_the_part_it_is_given(tmp_path):
     for entropy, mass in table.values():
         assert 0.0 <= entropy <= torch.log(torch.tensor(100.0)).item() + 1e-6
         assert 0.0 <= mass <= 1.0
+
+
+def test_kept_policies_are_smaller_than_the_checkpoints_and_read_the_same(tmp_path):
+    # A run of two updates, its checkpoint copied after each, as a loop beside a sweep would.
+    cfg = preset_config(
+        "paper", algo="penalty-0.01", map="4x4", seed=1, total_steps=256, num_steps=64,
+        num_minibatches=2, update_epochs=1, checkpoint_interval=1,
+    )  # fmt: skip
+    run = tmp_path / "run"
+    snaps = []
+    for _ in range(2):
+        Trainer(cfg, run).run(max_updates=1)
+        snaps.append(tmp_path / f"snap-{len(snaps) + 1}.pt")
+        shutil.copy(run / "checkpoints" / "latest.pt", snaps[-1])
+    kept = probe.keep_policies(str(run), [str(p) for p in snaps], tmp_path / "kept")
+    assert [p.name for p in kept] == ["update-00001.pt", "update-00002.pt"]
+    for snap, policy in zip(snaps, kept, strict=True):
+        assert policy.stat().st_size < snap.stat().st_size / 2
+        assert load_checkpoint(policy)["format"] == "iamx-policy-v1"
+    tables = []
+    for paths in (snaps, kept):
+        torch.manual_seed(0)
+        tables.append(probe.drift_table(str(run), [str(p) for p in paths], 2, 20, 5)[2])
+    assert tables[0] == tables[1]
+    assert tables[0][1, 1] != tables[0][2, 2]  # the two updates differ
