@@ -1,0 +1,102 @@
+"""What if one field had changed at update k? Trains a run on from one of its checkpoints with
+some config fields changed, into a new run directory.
+
+The 24x24 penalty runs' invalid actions and entropy climb back late in training, and
+experiments/drift_probe.py places that drift in the weights, not the observation normaliser
+(results/paper-24x24/README.md). Which term of the loss pulls the weights there is the next
+question: a fork from the same checkpoint with `ent_coef = 0` answers it for the entropy bonus.
+
+The fork starts from the checkpoint's weights, optimiser state, normaliser, RNGs and games, and
+from a copy of the run's log, which iamx's resume cuts at the checkpoint's step; the changed
+fields apply from the next update on, and the log gets the new config after its resume marker.
+With no field changed the fork is the run again, update for update (the test checks it), so what
+a changed field changes is the field's. The protocol of the fork is no longer the study's: it
+is a probe, not a run of any grid.
+
+    python experiments/fork_run.py results/paper-24x24/penalty-0.01__24x24__s4 SNAP_340.pt \\
+        FORK_DIR --set ent_coef=0.0 [--updates N] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from iamx.learn.checkpoint import load_checkpoint, save_checkpoint
+from iamx.learn.config import TrainConfig, config_changes
+from iamx.learn.ppo import Trainer
+
+#: The fork's own record of where it came from, beside its config.json.
+FORKED = "forked.json"
+
+
+def parse_sets(pairs: list[str]) -> dict[str, Any]:
+    """`KEY=VALUE` pairs, values as TOML literals (as `iamx train --set`)."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE, e.g. --set ent_coef=0.0")
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value
+    return out
+
+
+def fork(
+    run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path, **changes: Any
+) -> Trainer:
+    """A Trainer for OUT_DIR that continues `checkpoint` (of RUN_DIR) with `changes` applied;
+    call its `run()` to train. Refuses an OUT_DIR that exists (a fork is never merged)."""
+    run_dir, out = Path(run_dir), Path(out_dir)
+    if out.exists():
+        raise SystemExit(f"{out}: exists; a fork goes into a new directory")
+    state = load_checkpoint(checkpoint)
+    if state.get("format") != "iamx-checkpoint-v1":
+        raise SystemExit(
+            f"{checkpoint}: not an iamx checkpoint (a policy file holds no optimiser to go on with)"
+        )
+    old = TrainConfig.from_dict(state["config"])
+    own = json.loads((run_dir / "config.json").read_text())
+    if config_changes(own, old, ignore=("torch_threads", "total_steps")):
+        raise SystemExit(f"{checkpoint}: a checkpoint of another run than {run_dir}")
+    new = old.replace(**changes)  # validated as any config: a typo'd field is named
+    out.mkdir(parents=True)
+    shutil.copy(run_dir / "run.mcap", out / "run.mcap")  # resume cuts it at the checkpoint
+    save_checkpoint(out / "checkpoints" / "latest.pt", {**state, "config": new.to_dict()})
+    (out / "config.json").write_text(json.dumps(new.to_dict(), indent=2) + "\n")
+    record = {
+        "run": str(run_dir),
+        "checkpoint": str(checkpoint),
+        "update": int(state["update"]),
+        "global_step": int(state["global_step"]),
+        "changes": changes,
+    }
+    (out / FORKED).write_text(json.dumps(record, indent=2) + "\n")
+    return Trainer(new, out, metadata={"forked_from": record})
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run", help="the run directory the checkpoint belongs to")
+    parser.add_argument("checkpoint", help="a checkpoint of that run (not a policy file)")
+    parser.add_argument("out", help="a new run directory for the fork")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--updates", type=int, help="train this many updates (default: to the end)")
+    parser.add_argument("--threads", type=int, help="torch threads (default: the run's)")
+    args = parser.parse_args()
+    changes = parse_sets(args.set)
+    if args.threads is not None:
+        changes["torch_threads"] = args.threads
+    result = fork(args.run, args.checkpoint, args.out, **changes).run(max_updates=args.updates)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
