@@ -15,6 +15,11 @@ is a probe, not a run of any grid.
 
     python experiments/fork_run.py results/paper-24x24/penalty-0.01__24x24__s4 SNAP_340.pt \\
         FORK_DIR --set ent_coef=0.0 [--updates N] [--threads 1]
+    python experiments/fork_run.py compare FORK_DIR [--every 12]
+
+`compare` sets the fork's training beside its run's from the fork on, `--every` updates a row:
+mean return and invalid actions a game (null, busy, owner) of the episodes those updates
+collected, and the updates' mean entropy and KL.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from typing import Any
 from iamx.learn.checkpoint import load_checkpoint, save_checkpoint
 from iamx.learn.config import TrainConfig, config_changes
 from iamx.learn.ppo import Trainer
+from iamx.runlog import read_run_log
 
 #: The fork's own record of where it came from, beside its config.json.
 FORKED = "forked.json"
@@ -82,7 +88,68 @@ def fork(
     return Trainer(new, out, metadata={"forked_from": record})
 
 
+def _mean(xs: list[float]) -> float:
+    return sum(xs) / len(xs) if xs else float("nan")
+
+
+def _windows(run_dir: Path, start: int, every: int) -> dict[int, tuple[float, ...]]:
+    """{first update of a window: (updates, return, invalid, null, busy, owner, entropy, kl)}:
+    the episodes the window's rollouts ended and the window's updates, after update `start`."""
+    log = read_run_log(run_dir / "run.mcap")
+    step_at = {u["update"]: u["step"] for u in log.updates}  # the step an update's rollout ends
+    out: dict[int, tuple[float, ...]] = {}
+    for first in range(start + 1, max(step_at, default=start) + 1, every):
+        us = [u for u in log.updates if first <= u["update"] < first + every]
+        if not us:
+            continue
+        lo, hi = step_at.get(first - 1, 0), us[-1]["step"]
+        eps = [e for e in log.train_episodes if lo < e["step"] <= hi]
+        counts = ("r_episode", "a_invalid", "a_null", "a_busy", "a_owner")
+        out[first] = (
+            len(us),
+            *(_mean([e[k] for e in eps]) for k in counts),
+            _mean([u["entropy"] for u in us]),
+            _mean([u["approx_kl"] for u in us]),
+        )
+    return out
+
+
+def compare(fork_dir: str | Path, every: int = 12) -> str:
+    """The fork's training beside its run's, from the fork's update on, `every` updates a row."""
+    fork_dir = Path(fork_dir)
+    record = json.loads((fork_dir / FORKED).read_text())
+    start, changes = int(record["update"]), record["changes"]
+    ours, theirs = _windows(fork_dir, start, every), _windows(Path(record["run"]), start, every)
+    heads = ("return", "invalid", "null", "busy", "owner", "entropy", "kl")
+    cols = " ".join(f"{h:>7s}" for h in heads)
+    lines = [
+        f"{fork_dir}: {record['run']} forked at update {start} with {changes}",
+        f"  {'updates':9s} | the run: {cols} | the fork: {cols}",
+    ]
+    for first, row in ours.items():
+        cells = []
+        for r in (theirs.get(first), row):
+            digits = (2, 1, 1, 1, 1, 2, 4)
+            shown = (
+                "(none)"
+                if r is None
+                else " ".join(f"{v:7.{d}f}" for v, d in zip(r[1:], digits, strict=True))
+            )
+            cells.append(f"{shown:>{len(cols) + 9}s}")
+        lines.append(f"  {first:4d}-{first + int(row[0]) - 1:<4d} | {cells[0]} | {cells[1]}")
+    return "\n".join(lines)
+
+
 def main() -> None:
+    import sys
+
+    if sys.argv[1:2] == ["compare"]:
+        parser = argparse.ArgumentParser(description="a fork's training beside its run's")
+        parser.add_argument("fork", help="a fork's directory (it holds forked.json)")
+        parser.add_argument("--every", type=int, default=12, help="updates a row (default 12)")
+        args = parser.parse_args(sys.argv[2:])
+        print(compare(args.fork, args.every))
+        return
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", help="the run directory the checkpoint belongs to")
     parser.add_argument("checkpoint", help="a checkpoint of that run (not a policy file)")

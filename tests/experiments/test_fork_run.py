@@ -60,3 +60,18 @@ def test_a_fork_refuses_what_it_cannot_do(run, tmp_path):
         fork_run.fork(run_dir, run_dir / "policy.pt", tmp_path / "p")
     with pytest.raises(Exception, match="ent_cof"):
         fork_run.fork(run_dir, snap, tmp_path / "typo", ent_cof=0.0)
+
+
+def test_compare_sets_the_fork_beside_its_run_row_by_row(run, tmp_path):
+    run_dir, snap = run
+    fork_run.fork(run_dir, snap, tmp_path / "same").run()
+    fork_run.fork(run_dir, snap, tmp_path / "ent0", ent_coef=0.0).run()
+    same = fork_run.compare(tmp_path / "same", every=1).splitlines()
+    ent0 = fork_run.compare(tmp_path / "ent0", every=1).splitlines()
+    assert "forked at update 1 with {'ent_coef': 0.0}" in ent0[0]
+    # One row per update after the fork (updates 2 and 3), the run's cells then the fork's.
+    assert [row.split("|")[0].strip() for row in same[2:]] == ["2-2", "3-3"]
+    for row in same[2:]:
+        _, theirs, ours = row.split("|")
+        assert theirs.split() == ours.split()
+    assert any(row.split("|")[1] != row.split("|")[2] for row in ent0[2:])
