@@ -30,6 +30,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from iamx.cli import parse_overrides
 from iamx.learn.checkpoint import load_checkpoint, save_checkpoint
 from iamx.learn.config import TrainConfig, config_changes
 from iamx.learn.ppo import Trainer
@@ -37,22 +38,6 @@ from iamx.runlog import read_run_log
 
 #: The fork's own record of where it came from, beside its config.json.
 FORKED = "forked.json"
-
-
-def parse_sets(pairs: list[str]) -> dict[str, Any]:
-    """`KEY=VALUE` pairs, values as TOML literals (as `iamx train --set`)."""
-    import tomllib
-
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep:
-            raise SystemExit(f"--set {pair!r}: expected KEY=VALUE, e.g. --set ent_coef=0.0")
-        try:
-            out[key.strip()] = tomllib.loads(f"v = {value}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key.strip()] = value
-    return out
 
 
 def fork(
@@ -158,7 +143,10 @@ def main() -> None:
     parser.add_argument("--updates", type=int, help="train this many updates (default: to the end)")
     parser.add_argument("--threads", type=int, help="torch threads (default: the run's)")
     args = parser.parse_args()
-    changes = parse_sets(args.set)
+    try:
+        changes: dict[str, Any] = parse_overrides(args.set)  # as `iamx train --set`
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     if args.threads is not None:
         changes["torch_threads"] = args.threads
     result = fork(args.run, args.checkpoint, args.out, **changes).run(max_updates=args.updates)

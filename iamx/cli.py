@@ -72,7 +72,7 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _parse_overrides(pairs: list[str]) -> dict[str, object]:
+def parse_overrides(pairs: list[str]) -> dict[str, object]:
     """`--set key=value` pairs; values are TOML literals (numbers, true/false, "strings")."""
     import tomllib
 
@@ -213,7 +213,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from iamx.provenance import run_metadata
     from iamx.runner.grid import run_id
 
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     if "preset" in overrides:  # --set preset=X is --preset X
         named = str(overrides.pop("preset"))
         if args.preset is not None and args.preset != named:
