@@ -32,7 +32,7 @@ from typing import Any
 
 from iamx.cli import parse_overrides
 from iamx.learn.checkpoint import load_checkpoint, save_checkpoint
-from iamx.learn.config import TrainConfig, config_changes
+from iamx.learn.config import MACHINE_FIELDS, TrainConfig, config_changes
 from iamx.learn.ppo import Trainer
 from iamx.runlog import read_run_log
 
@@ -55,7 +55,7 @@ def fork(
         )
     old = TrainConfig.from_dict(state["config"])
     own = json.loads((run_dir / "config.json").read_text())
-    if config_changes(own, old, ignore=("torch_threads", "total_steps")):
+    if config_changes(own, old, ignore=(*MACHINE_FIELDS, "total_steps")):  # as load_policy
         raise SystemExit(f"{checkpoint}: a checkpoint of another run than {run_dir}")
     new = old.replace(**changes)  # validated as any config: a typo'd field is named
     out.mkdir(parents=True)
