@@ -46,7 +46,10 @@ def test_bench_train_splits_phases_and_reports_the_floor(capsys):
         )
         rollout, mr, update, other, floor, ratio = (float(c) for c in cells[6:])
         assert rollout > 0 and mr > 0 and update > 0 and floor > 0
-        assert abs(ratio - update / floor) < 0.01 + 0.01 * ratio
+        # the table prints seconds to 0.01 s: bound the ratio by what those rounded cells allow
+        half = 0.005
+        assert (update - half) / (floor + half) - half <= ratio
+        assert ratio <= (update + half) / (floor - half) + half
 
 
 def test_bench_layout_choices_are_the_benchmarks_layouts(capsys):
