@@ -55,7 +55,9 @@ def fork(
         )
     old = TrainConfig.from_dict(state["config"])
     own = json.loads((run_dir / "config.json").read_text())
-    if config_changes(own, old, ignore=(*MACHINE_FIELDS, "total_steps")):  # as load_policy
+    # which run it is, not how it ran (load_policy ignores the device too: it only plays; a fork
+    # trains on, with the run's device)
+    if config_changes(own, old, ignore=(*MACHINE_FIELDS, "total_steps")):
         raise SystemExit(f"{checkpoint}: a checkpoint of another run than {run_dir}")
     new = old.replace(**changes)  # validated as any config: a typo'd field is named
     out.mkdir(parents=True)
