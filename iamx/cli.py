@@ -410,13 +410,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
     import shlex
 
     from iamx.report import build_report
-    from iamx.report.build import check_output_dir, check_output_file
+    from iamx.report.build import check_output_dir, check_output_file, read_notes
+    from iamx.report.metrics import ReportError
 
     # Checked here too so that the message names the flag; build_report checks the folders.
     if args.out is not None:
         check_output_file(args.out, "--out")
     if args.plots is not None:
         check_output_dir(args.plots, "--plots")
+    if args.notes is not None:
+        if args.format != "md":
+            raise ReportError("--notes goes into the markdown report; --format csv has none")
+        read_notes(args.notes, "--notes")
     text = build_report(
         args.results_dirs,
         out_md=args.out,
@@ -426,6 +431,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         require_runs=True,
         normalize=args.normalize,
         command=shlex.join(["iamx", *args.argv]),
+        notes=args.notes,
     )
     if args.out is None:
         print(text, end="")  # the text ends with a newline: stdout gets what --out would
@@ -659,6 +665,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="write the report to this file (default: print it)")
     p.add_argument("--plots", help="folder for the PNG plots (default: beside --out)")
+    p.add_argument(
+        "--notes",
+        metavar="FILE",
+        help="a markdown file of your own reading of the tables, included under Notes after "
+        "the figures (its headings nested under it; the report's command line names it); keep "
+        "it beside --out so that its links still work",
+    )
     p.add_argument(
         "--format",
         choices=["md", "csv"],

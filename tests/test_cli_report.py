@@ -253,6 +253,33 @@ def test_report_end_to_end_in_a_subprocess(folders, tmp_path):
     assert bad.stderr.startswith("iamx: results folder ") and "Traceback" not in bad.stderr
 
 
+def test_report_notes_are_included_under_their_own_heading(folders, tmp_path, capsys):
+    small, large = folders
+    notes = tmp_path / "NOTES.md"
+    notes.write_text(
+        "# What it shows\n\nOff-policy masking keeps its return.\n\n```\n# a shell comment\n"
+        "```\n\n## Greedy MR\n\nGreedy is worse. \u00d71e-38\n"
+    )
+    out = tmp_path / "REPORT.md"
+    argv = ["report", str(small), str(large), "--notes", str(notes), "--out", str(out)]
+    assert main(argv) == 0
+    md = out.read_text()
+    lines = md.split("\n")
+    assert lines[2] == f"Made by `iamx report {small} {large} --notes {notes} --out {out}`."
+    assert f"What the tables show, in their author's words: Notes, below (`{notes}`)." in md
+    # the notes' headings nest under the report's section; a fenced '#' is code, left as it is
+    notes_at = lines.index("## Notes")
+    assert lines[notes_at + 2] == f"From `{notes}`, as written there."
+    assert lines.index("### What it shows") > notes_at
+    assert "#### Greedy MR" in lines and "# a shell comment" in lines
+    assert "Greedy is worse. \u00d71e-38" in lines
+    # after the figures, before the run list
+    assert lines.index("## Learning curves") < notes_at < lines.index("## Runs")
+    # without --notes the report has no Notes
+    assert main(["report", str(small)]) == 0
+    assert "## Notes" not in capsys.readouterr().out
+
+
 # ------------------------------------------------------------------------------------------------
 # summary and compare
 
@@ -412,6 +439,7 @@ def bad_inputs(tmp_path, small):
     (tmp_path / "garbage").mkdir()
     (tmp_path / "garbage" / "run.mcap").write_bytes(b"PK\x03\x04 a zip, not a log")
     missing = tmp_path / "missing"
+    (tmp_path / "latin-1.md").write_bytes("caf\u00e9".encode("latin-1"))
     twin = tmp_path / "twin"
     run(twin, "on-piam", "4x4", 1, [1.0])
     s = str
@@ -438,6 +466,19 @@ def bad_inputs(tmp_path, small):
             f"'{small / 'on-piam__4x4__s1'}' and '{twin / 'on-piam__4x4__s1'}'",
         ),
         (["report", s(small), s(small)], "is given twice"),
+        (
+            ["report", s(small), "--notes", s(missing), "--out", s(tmp_path / "R.md")],
+            f"--notes '{missing}' does not exist; expected a markdown file to include",
+        ),
+        (["report", s(small), "--notes", s(tmp_path / "empty")], "is a folder"),
+        (
+            ["report", s(small), "--notes", s(tmp_path / "latin-1.md")],
+            "is not UTF-8 text (unexpected end of data at byte 3)",
+        ),
+        (
+            ["report", s(small), "--notes", s(tmp_path / "a file"), "--format", "csv"],
+            "--notes goes into the markdown report; --format csv has none",
+        ),
         (["compare", s(small), s(missing)], "does not exist"),
         (["compare", s(small), s(tmp_path / "empty")], "holds no runs"),
         (["compare", s(small), s(twin), "--out", s(tmp_path / "existing dir")], "existing folder"),

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 import urllib.parse
 from collections.abc import Callable, Sequence
@@ -208,6 +209,60 @@ def check_output_dir(path: PathLike, name: str = "plots_dir") -> Path:
         )
     _check_parents(target, name)
     return target
+
+
+@dataclass(frozen=True)
+class Notes:
+    """A markdown file of the author's own reading of a report's tables (`iamx report --notes`):
+    `path` as given, for the report to name its source, and `text` as read."""
+
+    path: str
+    text: str
+
+
+def read_notes(path: PathLike, name: str = "notes") -> Notes:
+    """The notes file at `path`, read as UTF-8; ReportError, naming `name` ("--notes"), if it is
+    missing, a folder, unreadable or not text. Read before anything is written, so that a bad
+    notes file costs no report."""
+    target = Path(path)
+    shown = os.fspath(path)
+    if not target.exists():
+        raise ReportError(f"{name} {shown!r} does not exist; expected a markdown file to include")
+    if target.is_dir():
+        raise ReportError(f"{name} {shown!r} is a folder; expected a markdown file to include")
+    try:
+        text = target.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ReportError(
+            f"{name} {shown!r} is not UTF-8 text ({err.reason} at byte {err.start})"
+        ) from None
+    except OSError as err:
+        raise ReportError(f"{name} {shown!r} cannot be read: {err.strerror or err}") from None
+    return Notes(shown, text)
+
+
+_HEADING = re.compile(r"(#{1,6})(?=\s|$)")
+
+
+def _nested(text: str) -> list[str]:
+    """`text`'s lines with its markdown headings moved down so that its shallowest is "###"
+    (one under the report's "## Notes"), each keeping its place below the others (at most
+    "######"); a "#" in fenced code is left as it is. So the notes' own sections nest under the
+    report's Notes instead of standing beside its tables."""
+    lines = text.rstrip("\n").split("\n")
+    fenced = False
+    headings: dict[int, int] = {}  # line index -> heading level
+    for i, line in enumerate(lines):
+        if line.lstrip().startswith(("```", "~~~")):
+            fenced = not fenced
+        elif not fenced and (m := _HEADING.match(line)):
+            headings[i] = len(m.group(1))
+    if not headings:
+        return lines
+    shift = max(0, 3 - min(headings.values()))
+    for i, level in headings.items():
+        lines[i] = "#" * min(6, level + shift) + lines[i][level:]
+    return lines
 
 
 def _check_parents(target: Path, name: str) -> None:
@@ -502,12 +557,14 @@ def report_markdown(
     normalize: str | None = None,
     progress: Sequence[GridProgress] | None = None,
     command: str | None = None,
+    notes: Notes | None = None,
 ) -> str:
     """The markdown report of `loaded`: the `command` that made it, grid progress (`progress`,
     by default `grid_progress` of `loaded`, silently), Table 2 (and over several maps, Table 2
     across maps: its cells one metric at a time), IQM per environment (and with
-    `normalize` "threshold", IQM over environments of normalized returns), figures, runs,
-    skipped runs.
+    `normalize` "threshold", IQM over environments of normalized returns), figures, `notes`
+    (the author's reading, verbatim but for its headings, nested under "Notes"), runs, skipped
+    runs.
 
     Over several results folders Table 2 takes its by-map layout and the run list a column
     naming each run's folder.
@@ -541,6 +598,11 @@ def report_markdown(
         f"Mode: {mode}. IQM: {iqm}.",
         "",
     ]
+    if notes is not None:
+        lines += [
+            f"What the tables show, in their author's words: Notes, below (`{notes.path}`).",
+            "",
+        ]
     if progress is None:
         progress = grid_progress(loaded)
     if progress:
@@ -559,6 +621,10 @@ def report_markdown(
         lines += ["## Learning curves", ""]
         for path in plots:
             lines += [f"![{_FIGURE_TITLES.get(path.name, path.stem)}]({_link(path, base)})", ""]
+    if notes is not None:
+        # Written by hand, not computed: the section says where its words come from.
+        lines += ["## Notes", "", f"From `{notes.path}`, as written there.", ""]
+        lines += [*_nested(notes.text), ""]
     if metrics:
         lines += ["## Runs", "", runs_markdown(metrics, sources)]
     if loaded.skipped:
@@ -580,6 +646,7 @@ def build_report(
     require_runs: bool = False,
     normalize: str | None = None,
     command: str | None = None,
+    notes: PathLike | None = None,
 ) -> str:
     """Build the report of every run under `results_dir` (one folder or several) and return it.
 
@@ -607,11 +674,14 @@ def build_report(
         command: the command line that made the report, written under its title (markdown
             only; `iamx report` passes its own), so that a committed report says how to make it
             again.
+        notes: a markdown file of the author's reading of the tables (markdown only), included
+            under "Notes" after the figures, its headings nested under it (`iamx report
+            --notes`). Its links are kept as written, so keep it beside `out_md`.
 
     Raises ReportError, before anything is written, if a results folder does not exist, is a
     file, holds no run (with `require_runs`) or shares a run id with another, if `out_md` is an
-    existing folder or `plots_dir` an existing file; ValueError for an unknown `fmt` or
-    `normalize`.
+    existing folder, `plots_dir` an existing file, or `notes` not a readable text file or given
+    with `fmt` "csv"; ValueError for an unknown `fmt` or `normalize`.
     """
     if fmt not in ("md", "csv"):
         raise ValueError(f"expected fmt 'md' or 'csv', got {fmt!r}")
@@ -619,6 +689,9 @@ def build_report(
     out = check_output_file(out_md) if out_md is not None else None
     if plots_dir is not None:
         check_output_dir(plots_dir)
+    if notes is not None and fmt != "md":
+        raise ReportError("notes go into the markdown report; fmt 'csv' has none")
+    read = read_notes(notes) if notes is not None else None
     loaded = load_results(
         results_dir, paper_compat=paper_compat, on_warning=on_warning, require_runs=require_runs
     )
@@ -637,6 +710,7 @@ def build_report(
             normalize=normalize,
             progress=grid_progress(loaded, on_warning),
             command=command,
+            notes=read,
         )
     if out is not None:
         write_text_atomic(out, text)

@@ -61,7 +61,7 @@ def penalty_001_game():
 
 
 def test_timeline_of_penalty_001_stops_at_the_piles_last_three(penalty_001_game):
-    # results/README.md: the penalty-0.01 policies mine at full speed (MOVE HARVEST MOVE RETURN)
+    # results/FINDINGS.md: the penalty-0.01 policies mine at full speed (MOVE HARVEST MOVE RETURN)
     # for 66 steps, then stop when the pile's one-hot resource plane leaves its ">= 4" bin
     c = penalty_001_game
     assert len(c.timeline) == 80

@@ -261,3 +261,20 @@ def test_report_never_imports_training_code():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     )
     assert result.stdout.strip() == "[]"
+
+
+def test_notes_headings_nest_under_the_reports_notes_section():
+    from iamx.report.build import _nested
+
+    # the shallowest heading becomes "###" and the others keep their place below it
+    assert _nested("## A\ntext\n### B\n") == ["### A", "text", "#### B"]
+    assert _nested("# T\n## A\n###### deep\n") == ["### T", "#### A", "###### deep"]
+    # already deep enough: unchanged; "#tag" is not a heading; fenced code is not touched
+    assert _nested("### A\n#tag\n```\n# comment\n```\n") == [
+        "### A",
+        "#tag",
+        "```",
+        "# comment",
+        "```",
+    ]
+    assert _nested("no headings\n\n") == ["no headings"]
