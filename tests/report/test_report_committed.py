@@ -1,0 +1,27 @@
+"""The committed `results/REPORT.md` carries the committed `results/FINDINGS.md` word for word.
+
+The report includes the findings when it is rendered (`iamx report --notes`); an edit of the
+findings that is not rendered again would leave the report saying something else. This reads
+the committed files only: it fails until `results/REPORT.md` is made again by the command under
+its title.
+"""
+
+from pathlib import Path
+
+from iamx.report.build import _nested
+
+RESULTS = Path(__file__).resolve().parents[2] / "results"
+
+
+def test_results_report_carries_the_findings_as_committed():
+    report = (RESULTS / "REPORT.md").read_text().split("\n")
+    made = report[2]
+    assert made.startswith("Made by `iamx report ") and "--notes results/FINDINGS.md" in made
+    start = report.index("## Notes") + 4  # its heading, a blank, "From ...", a blank
+    assert report[start - 2] == "From `results/FINDINGS.md`, as written there."
+    end = report.index("## Runs")
+    findings = _nested((RESULTS / "FINDINGS.md").read_text())
+    assert report[start:end] == [*findings, ""], (
+        "results/REPORT.md's Notes are not results/FINDINGS.md as committed: make the report "
+        f"again with {made[len('Made by ') : -1]}"
+    )
