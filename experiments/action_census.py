@@ -8,6 +8,11 @@ unit, by action type and whether the engine accepts it: the type and its paramet
 that unit (`MiningVecEnv.unit_action_masks`, the "full" mask of SPEC A.8). An order the engine
 does not accept becomes a NONE and is counted in none of a_null, a_busy, a_owner (SPEC A.6).
 
+The policy plays with its run's observation normaliser frozen, as `iamx eval` plays it (in
+training every observation updates it, and a census of 1,000 games would add a tenth to the
+2.0M observations of a 1M-step run's statistics, MR games included). Each finished game's reward is counted too: the mean over games
+hides the rare lost game that a run's last 10 training episodes can hold.
+
 The reward is paid exactly for accepted HARVEST and RETURN orders (SPEC A.6), so the script
 checks its own sorting: the reward it was paid must equal the accepted harvests and returns it
 counted, or it stops with an error.
@@ -122,6 +127,7 @@ class Census:
     source: Counter[str]  # picks by what the source cell holds
     orders: Counter[tuple[str, bool]]  # own idle units' orders by (type, accepted)
     reward: int  # paid over all games
+    game_rewards: list[int]  # each finished game's reward, in the order the games ended
     invalid: tuple[int, int, int]  # a_null, a_busy, a_owner over all games
     timeline: str  # game 0, one letter per step (LETTERS, PICKED)
     resources_left: list[list[int]]  # per game, each Resource cell's amount at the last step
@@ -180,6 +186,8 @@ def census(
     orders: Counter[tuple[str, bool]] = Counter()
     kinds: Counter[str] = Counter()
     paid = accepted_rewarded = 0
+    so_far = np.zeros(games, np.int64)  # each game's reward until it ends
+    game_rewards: list[int] = []
     invalid = np.zeros(3, np.int64)
     timeline: list[str] = []
     left: list[list[int]] = []
@@ -208,8 +216,11 @@ def census(
             kinds[step_kind(name, order, ok)] += 1
             if g == 0:
                 timeline.append(letter)
-        obs, reward, _, info = trainer._step_env(env, actions)
+        obs, reward, done, info = trainer._step_env(env, actions, observe=False)
         paid += int(np.asarray(reward).sum())
+        so_far += np.asarray(reward, np.int64)
+        game_rewards += so_far[done].tolist()
+        so_far[done] = 0
         invalid += np.asarray(info["invalid"]).sum(axis=0)
     if paid != accepted_rewarded:
         raise SystemExit(
@@ -226,6 +237,7 @@ def census(
         source,
         orders,
         paid,
+        game_rewards,
         (null, busy, owner),
         "".join(timeline),
         left,
@@ -260,6 +272,14 @@ def format_census(
         f"  per 200 steps: reward {c.reward * scale:.1f}; a_null, a_busy, a_owner "
         + ", ".join(f"{x * scale:.1f}" for x in c.invalid)
     )
+    if c.game_rewards:
+        # the mean hides the rare lost game that a run's last-10-episode return can hit; 40 is
+        # the study's solve threshold (t_solve)
+        r = np.asarray(c.game_rewards)
+        lines.append(
+            f"  per finished game ({r.size}): lowest {r.min()}, median {np.median(r):g}; "
+            f"{int((r < 40).sum())} under 40, {int((r < 20).sum())} under 20"
+        )
     if start:
         lines.append("  at the first state, the unmasked unit choice (what MR samples from):")
         lines += [f"    {name:20s} {100 * q:8.3f} %" for name, q in c.start.items()]

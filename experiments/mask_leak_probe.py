@@ -37,7 +37,7 @@ def probe(run_dir: str, steps: int, games: int) -> str:
         with torch.no_grad():
             masses.append(valid_mass(trainer.model.logits(x), sizes, mask).cpu().numpy())
         actions = trainer.act(env, obs, mask_removed=False, deterministic=False)
-        obs, _, _, info = trainer._step_env(env, actions)
+        obs, _, _, info = trainer._step_env(env, actions, observe=False)
         invalid += int(np.asarray(info["invalid"]).sum())
     mass = np.stack(masses)  # (steps, K, games)
     with np.errstate(divide="ignore"):

@@ -303,12 +303,17 @@ class Trainer:
         return torch.as_tensor(x, dtype=torch.float32, device=self.device)
 
     def _step_env(
-        self, env: MiningVecEnv, actions: torch.Tensor
+        self, env: MiningVecEnv, actions: torch.Tensor, *, observe: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One step of every game; its observations update the normaliser unless `observe` is
+        False (a script that plays a loaded policy keeps its statistics, as `iamx eval` does:
+        many games would otherwise move them)."""
         obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
         done = terminated | truncated  # the study treats the time limit as terminal
         # gymnasium's SAME_STEP layout keeps an ended game's step info in final_info
         info = {**info, "invalid": step_info(info, "invalid")}
+        if not observe:
+            return obs, reward, done, info
         if done.any():
             last = obs.copy()
             last[done] = np.stack(info["final_obs"][done])

@@ -41,6 +41,20 @@ def test_census_of_a_committed_run_agrees_with_the_engine(run):
     assert text.splitlines()[0].endswith("mask removed, as in MR, greedy")
 
 
+def test_each_finished_games_reward_is_counted_once():
+    # 210 steps of 2 games: each finishes one 200-step game, then starts another. Greedy,
+    # off-piam s1 mines each game out (its committed greedy MR: 40.0 over 20 games).
+    c = census.census(str(RUNS / "off-piam__10x10__s1"), 210, 2, masked=False, deterministic=True)
+    assert c.game_rewards == [40, 40]
+    assert c.reward >= sum(c.game_rewards)  # the 10 steps after have their own rewards
+    line = census.format_census(c).splitlines()[-1]
+    assert line == "  per finished game (2): lowest 40, median 40; 0 under 40, 0 under 20"
+    short = census.census(
+        str(RUNS / "off-piam__10x10__s1"), 20, 1, masked=False, deterministic=True
+    )
+    assert short.game_rewards == [] and "per finished game" not in census.format_census(short)
+
+
 def test_a_runs_sampled_games_do_not_depend_on_the_runs_played_before_it():
     def play(run):
         c = census.census(str(RUNS / run), 30, 2, masked=True, deterministic=False)

@@ -361,3 +361,19 @@ def test_channels_last_is_a_layout_only_and_resumes_exactly(tmp_path):
         Trainer(cfg.replace(channels_last=False), tmp_path / "resumed").load_state(
             load_checkpoint(tmp_path / "resumed" / "checkpoints" / "final.pt")
         )
+
+
+def test_step_env_without_observe_leaves_the_normaliser_as_it_was(tmp_path):
+    # Scripts that play a loaded policy (experiments/action_census.py) step with observe=False,
+    # as `iamx eval` plays: the run's statistics stay its own however many games they play.
+    trainer = Trainer(tiny(), tmp_path / "run")
+    env = trainer.make_env(3, seed=0)
+    obs, _ = env.reset()
+    count, mean = trainer.normalizer.count, trainer.normalizer.mean.copy()
+    for _ in range(5):
+        actions = trainer.act(env, obs, mask_removed=False, deterministic=False)
+        obs, _, done, info = trainer._step_env(env, actions, observe=False)
+    assert trainer.normalizer.count == count and np.array_equal(trainer.normalizer.mean, mean)
+    assert info["invalid"].shape == (3, 3) and done.shape == (3,)
+    trainer._step_env(env, trainer.act(env, obs, mask_removed=False, deterministic=False))
+    assert trainer.normalizer.count == count + 3  # the default: training's, every observation
