@@ -10,8 +10,9 @@ does not accept becomes a NONE and is counted in none of a_null, a_busy, a_owner
 
 The policy plays with its run's observation normaliser frozen, as `iamx eval` plays it (in
 training every observation updates it, and a census of 1,000 games would add a tenth to the
-2.0M observations of a 1M-step run's statistics, MR games included). Each finished game's reward is counted too: the mean over games
-hides the rare lost game that a run's last 10 training episodes can hold.
+2.0M observations of a 1M-step run's statistics, MR games included). Each finished game's
+reward is counted too: the mean over games hides the rare lost game that a run's last 10
+training episodes can hold.
 
 The reward is paid exactly for accepted HARVEST and RETURN orders (SPEC A.6), so the script
 checks its own sorting: the reward it was paid must equal the accepted harvests and returns it
