@@ -242,6 +242,9 @@ def test_experiment_grids():
     # the 4x4 rerun trains the same 20 configs as the 4x4 column, into its own folder
     rerun = {r.run_id: r.config for r in grids["paper-4x4-rerun"].runs()}
     assert rerun == {r.run_id: r.config for r in grids["paper-4x4"].runs()}
+    # the 10x10 rerun: the one run of its column committed without a final policy
+    rerun = {r.run_id: r.config for r in grids["paper-10x10-rerun"].runs()}
+    assert rerun == {"on-piam__10x10__s1": runs["on-piam__10x10__s1"]}
     # the probes of the 24x24 plateau: paper-16x16's masked runs (seeds 1-2), changed in the
     # network alone
     col16 = {r.run_id: r.config for r in grids["paper-16x16"].runs()}
@@ -262,7 +265,7 @@ def test_experiment_grids():
     )  # fmt: skip
     assert len(huang.runs()) == 96 and huang.total_steps == 500_000
     # the study's grids and the main job evaluate each finished run both ways, 20 games each
-    for stem in ("paper", "smoke", "paper-4x4-rerun", *columns):
+    for stem in ("paper", "smoke", "paper-4x4-rerun", "paper-10x10-rerun", *columns):
         assert grids[stem].final_eval == FinalEval(20, ("sampled", "greedy")), stem
     smoke = grids["smoke"].runs()
     assert len(smoke) == 6 and {c.map for c in (r.config for r in smoke)} == {"4x4"}
