@@ -52,7 +52,7 @@ import numpy as np
 
 from iamx.envs.maps import MapError
 from iamx.envs.vector import MiningVecEnv
-from iamx.learn.ppo import Trainer, load_policy
+from iamx.learn.ppo import EpisodeTracker, Trainer, load_policy
 
 TYPES = ("NONE", "MOVE", "HARVEST", "RETURN", "PRODUCE", "ATTACK")
 UNITS = ("empty", "Resource", "Base", "Barracks", "Worker", "Light", "Heavy", "Ranged")
@@ -187,7 +187,7 @@ def census(
     orders: Counter[tuple[str, bool]] = Counter()
     kinds: Counter[str] = Counter()
     paid = accepted_rewarded = 0
-    so_far = np.zeros(games, np.int64)  # each game's reward until it ends
+    tracker = EpisodeTracker(games, trainer.desc.invalid_names)  # training's own bookkeeping
     game_rewards: list[int] = []
     invalid = np.zeros(3, np.int64)
     timeline: list[str] = []
@@ -219,9 +219,7 @@ def census(
                 timeline.append(letter)
         obs, reward, done, info = trainer._step_env(env, actions, observe=False)
         paid += int(np.asarray(reward).sum())
-        so_far += np.asarray(reward, np.int64)
-        game_rewards += so_far[done].tolist()
-        so_far[done] = 0
+        game_rewards += [int(e["r_episode"]) for e in tracker.add(reward, info["invalid"], done)]
         invalid += np.asarray(info["invalid"]).sum(axis=0)
     if paid != accepted_rewarded:
         raise SystemExit(

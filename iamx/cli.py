@@ -418,10 +418,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
         check_output_file(args.out, "--out")
     if args.plots is not None:
         check_output_dir(args.plots, "--plots")
-    if args.notes is not None:
+    notes = None
+    if args.notes is not None:  # read once, here, so that its errors name the flag
         if args.format != "md":
             raise ReportError("--notes goes into the markdown report; --format csv has none")
-        read_notes(args.notes, "--notes")
+        notes = read_notes(args.notes, "--notes")
     text = build_report(
         args.results_dirs,
         out_md=args.out,
@@ -431,7 +432,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         require_runs=True,
         normalize=args.normalize,
         command=shlex.join(["iamx", *args.argv]),
-        notes=args.notes,
+        notes=notes,
     )
     if args.out is None:
         print(text, end="")  # the text ends with a newline: stdout gets what --out would

@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from iamx.envs.vector import step_info
 from iamx.learn.final_eval import FinalEval, missing_final_evals
 from iamx.learn.ppo import RUN_LOG, EpisodeTracker, load_policy
 from iamx.runlog import Channel, RunLogWriter
@@ -88,10 +87,9 @@ def evaluate_run(
     frames = [env.render()[0]] if video else []
     while len(finished) < episodes:
         actions = trainer.act(env, obs, mask_removed=mask_removed, deterministic=deterministic)
-        obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
-        done = terminated | truncated
+        obs, reward, done, info = trainer._step_env(env, actions, observe=False)  # frozen stats
         for e, ep in zip(
-            np.flatnonzero(done), tracker.add(reward, step_info(info, "invalid"), done), strict=True
+            np.flatnonzero(done), tracker.add(reward, info["invalid"], done), strict=True
         ):
             finished.setdefault(int(e), ep)
         if video and 0 not in finished:

@@ -306,8 +306,8 @@ class Trainer:
         self, env: MiningVecEnv, actions: torch.Tensor, *, observe: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One step of every game; its observations update the normaliser unless `observe` is
-        False (a script that plays a loaded policy keeps its statistics, as `iamx eval` does:
-        many games would otherwise move them)."""
+        False (`iamx eval` and the scripts that play a loaded policy keep its statistics: many
+        games would otherwise move them)."""
         obs, reward, terminated, truncated, info = env.step(actions.cpu().numpy())
         done = terminated | truncated  # the study treats the time limit as terminal
         # gymnasium's SAME_STEP layout keeps an ended game's step info in final_info

@@ -646,7 +646,7 @@ def build_report(
     require_runs: bool = False,
     normalize: str | None = None,
     command: str | None = None,
-    notes: PathLike | None = None,
+    notes: PathLike | Notes | None = None,
 ) -> str:
     """Build the report of every run under `results_dir` (one folder or several) and return it.
 
@@ -676,7 +676,8 @@ def build_report(
             again.
         notes: a markdown file of the author's reading of the tables (markdown only), included
             under "Notes" after the figures, its headings nested under it (`iamx report
-            --notes`). Its links are kept as written, so keep it beside `out_md`.
+            --notes`), or one already read (`read_notes`). Its links are kept as written, so
+            keep it beside `out_md`.
 
     Raises ReportError, before anything is written, if a results folder does not exist, is a
     file, holds no run (with `require_runs`) or shares a run id with another, if `out_md` is an
@@ -691,7 +692,7 @@ def build_report(
         check_output_dir(plots_dir)
     if notes is not None and fmt != "md":
         raise ReportError("notes go into the markdown report; fmt 'csv' has none")
-    read = read_notes(notes) if notes is not None else None
+    read = notes if isinstance(notes, Notes) or notes is None else read_notes(notes)
     loaded = load_results(
         results_dir, paper_compat=paper_compat, on_warning=on_warning, require_runs=require_runs
     )
