@@ -217,8 +217,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             raise ValueError(
                 f"train needs {' and '.join('--' + f for f in missing)} (e.g. --algo on-piam "
                 "--seed 1; algorithms: on-piam, off-piam, co-iam, penalty-R, none, and the "
-                "value-based dqn-mask, dqn-mask-select, dqn-mask-floor, dqn-penalty-R, "
-                "dqn-none), or a "
+                "value-based dqn-mask, dqn-mask-select, dqn-mask-floor, dqn-mask-elim, "
+                "dqn-penalty-R, dqn-none), or a "
                 f"--config that sets {' and '.join(missing)}"
             )
     _threads(args.threads)

@@ -24,8 +24,8 @@ class TrainConfig:
 
     algo: str = "on-piam"
     """Variant: on-piam, off-piam, co-iam, penalty-R (any R >= 0, e.g. penalty-0.01), none; or a
-    value-based one (iamx.learn.dqn): dqn-mask, dqn-mask-select, dqn-mask-floor, dqn-penalty-R,
-    dqn-none."""
+    value-based one (iamx.learn.dqn): dqn-mask, dqn-mask-select, dqn-mask-floor, dqn-mask-elim,
+    dqn-penalty-R, dqn-none."""
     map: str = "4x4"
     """The environment (`--map` or `--env`): a study map name (4x4, 10x10, 16x16, 24x24), the
     path of a μRTS XML map, a registered gymnasium id ("Taxi-v4") or "module:EnvId" (the module
@@ -366,7 +366,8 @@ class TrainConfig:
         if self.dqn_dueling_mean == "valid" and not variant.uses_mask:
             raise ConfigError(
                 f"{where}: dqn_dueling_mean 'valid' needs the mask, which {self.algo} never reads; "
-                "use 'all' or a masked variant (dqn-mask, dqn-mask-select, dqn-mask-floor)"
+                "use 'all' or a masked variant (dqn-mask, dqn-mask-select, dqn-mask-floor, "
+                "dqn-mask-elim)"
             )
         if self.batch_size > self.dqn_buffer_size:
             raise ConfigError(

@@ -53,7 +53,8 @@ SOLVE_RETURN = 40.0
 """Return at or above which an episode counts as solved (near pile: 20 harvests + 20 returns)."""
 
 MASKED_ALGOS = (
-    *("on-piam", "off-piam", "co-iam", "dqn-mask", "dqn-mask-select", "dqn-mask-floor"),
+    *("on-piam", "off-piam", "co-iam"),
+    *("dqn-mask", "dqn-mask-select", "dqn-mask-floor", "dqn-mask-elim"),
     "sb3-maskable-ppo",
 )
 """Variants that sample from the masked policy and get an MR evaluation (as in the study), PPO's

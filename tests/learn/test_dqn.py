@@ -1,6 +1,6 @@
-"""The value-based family's core: its variant table, the masked target, the floor term, BDQ's
-averaged target, the replay buffer's n-step windows, ε-greedy, and the evaluation that plays
-the Q-function with its mask removed."""
+"""The value-based family's core: its variant table, the masked target, the floor term, the
+learned mask of dqn-mask-elim, BDQ's averaged target, the replay buffer's n-step windows,
+ε-greedy, and the evaluation that plays the Q-function with its mask removed."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from iamx.learn.dqn.targets import (
     greedy_actions,
     padded_valid,
     q_values,
+    validity_loss,
 )
 from iamx.learn.dqn.trainer import DQNTrainer
 from iamx.learn.dqn.variants import get_dqn_variant
@@ -44,10 +45,12 @@ def tiny(algo="dqn-mask", map="4x4", **kw):
 def test_variant_table_says_where_the_mask_acts():
     rows = {
         name: get_dqn_variant(name)
-        for name in ("dqn-mask", "dqn-mask-select", "dqn-mask-floor", "dqn-none")
+        for name in ("dqn-mask", "dqn-mask-select", "dqn-mask-floor", "dqn-mask-elim", "dqn-none")
     }
     assert rows["dqn-mask"].target_masked and not rows["dqn-mask-select"].target_masked
     assert rows["dqn-mask-floor"].floor and not rows["dqn-mask"].floor
+    assert rows["dqn-mask-elim"].learns_mask and not rows["dqn-mask-elim"].floor
+    assert sum(r.learns_mask for r in rows.values()) == 1
     assert all(r.behaviour_masked and r.greedy_masked for n, r in rows.items() if n != "dqn-none")
     assert not rows["dqn-none"].uses_mask and not rows["dqn-none"].mr_eval
     penalty = get_dqn_variant("dqn-penalty-0.1")
@@ -242,7 +245,63 @@ def test_value_based_config_is_checked():
     assert preset_config("fast", algo="on-piam").update_epochs == 4
 
 
-@pytest.mark.parametrize("algo", ["dqn-mask-floor", "dqn-penalty-0.1"])
+def test_validity_loss_learns_the_mask_and_counts_an_empty_row_valid():
+    layout = PaddedLayout(NVEC)
+    mask = torch.tensor([[True, False, True, False, False]])  # component 1: no valid action
+    right = torch.tensor([[9.0, -9.0, 9.0, 9.0, 9.0]])  # the empty row read as all-valid
+    wrong = -right
+    loss_right, err_right = validity_loss(layout, right, mask)
+    loss_wrong, err_wrong = validity_loss(layout, wrong, mask)
+    assert err_right.item() == 0.0 and err_wrong.item() == 1.0
+    assert loss_right.item() < 1e-3 < loss_wrong.item()
+    half = torch.tensor([[9.0, -9.0, 9.0, -9.0, -9.0]])  # the empty row read as all-invalid
+    assert validity_loss(layout, half, mask)[1].item() == pytest.approx(2 / 5)
+
+
+def test_dqn_mask_elim_trains_its_q_values_as_dqn_mask_does(tmp_path):
+    """The elimination network shares nothing with the Q-network and draws its initialisation
+    from a forked RNG: the Q-network's weights after training equal dqn-mask's bit for bit,
+    while the elimination network has learned (its loss logged, falling)."""
+    kw = dict(total_steps=3 * 32, mr_eval=False)
+    # one after the other: a trainer seeds torch's global RNG when it is made
+    mask_run = DQNTrainer(tiny("dqn-mask", **kw), tmp_path / "mask")
+    mask_run.run()
+    elim_run = DQNTrainer(tiny("dqn-mask-elim", **kw), tmp_path / "elim")
+    elim_run.run()
+    q_mask, q_elim = mask_run.model.state_dict(), elim_run.model.state_dict()
+    assert set(q_elim) - set(q_mask) and all(
+        k.startswith("validity.") for k in set(q_elim) - set(q_mask)
+    )
+    for k, v in q_mask.items():
+        assert torch.equal(v, q_elim[k]), k
+    from iamx.runlog import read_run_log
+
+    updates = read_run_log(tmp_path / "elim" / "run.mcap").updates
+    learned = [u["validity_loss"] for u in updates if u.get("validity_loss")]
+    assert learned and learned[-1] < learned[0]
+    assert "validity_loss" not in read_run_log(tmp_path / "mask" / "run.mcap").updates[-1]
+
+
+def test_dqn_mask_elim_plays_unmasked_over_its_predicted_valid_actions(tmp_path):
+    """With the mask removed, an action the elimination network rules out is not played even
+    with a huge Q-value; a component it rules out entirely falls back to all actions."""
+    trainer = DQNTrainer(tiny("dqn-mask-elim", dqn_eps_end=0.0), tmp_path / "run")
+    obs, _ = trainer.env.reset()
+    mask = torch.as_tensor(trainer.env.action_masks())
+    invalid = int(torch.nonzero(~mask[0])[0])
+    head = trainer.model.validity[-1]
+    with torch.no_grad():
+        trainer.model.advantage.bias[invalid] += HUGE
+        head.weight.zero_()
+        head.bias.copy_(torch.where(mask[0], 5.0, -5.0))  # it predicts the true mask
+    greedy = trainer.act(trainer.env, obs, mask_removed=True, deterministic=True)
+    assert greedy[0, 0].item() != invalid and mask[0, greedy[0, 0]].item()
+    with torch.no_grad():
+        head.bias.fill_(-5.0)  # everything predicted invalid: the plain unmasked argmax
+    assert trainer.act(trainer.env, obs, mask_removed=True, deterministic=True)[0, 0] == invalid
+
+
+@pytest.mark.parametrize("algo", ["dqn-mask-floor", "dqn-mask-elim", "dqn-penalty-0.1"])
 def test_a_run_writes_the_run_folder_and_drops_its_buffer(tmp_path, algo):
     run = tmp_path / "run"
     result = DQNTrainer(tiny(algo, mr_steps=400, mr_num_envs=2), run).run()
@@ -273,13 +332,12 @@ def _policy_and_updates(run):
     return load_checkpoint(run / "policy.pt")["model"], updates
 
 
-def test_a_killed_run_resumes_bit_identical_with_its_buffer(tmp_path, monkeypatch):
+@pytest.mark.parametrize("algo", ["dqn-mask-floor", "dqn-mask-elim"])
+def test_a_killed_run_resumes_bit_identical_with_its_buffer(tmp_path, monkeypatch, algo):
     """Killed in the middle of its 4th update, two updates after its last checkpoint, with
     transitions of the lost updates already in the replay files: resumed, the run ends with the
     same weights and the same log as one never interrupted."""
-    cfg = tiny(
-        "dqn-mask-floor", total_steps=4 * 32, checkpoint_interval=2, dqn_n_step=2, mr_eval=False
-    )
+    cfg = tiny(algo, total_steps=4 * 32, checkpoint_interval=2, dqn_n_step=2, mr_eval=False)
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     DQNTrainer(cfg, whole).run()
 

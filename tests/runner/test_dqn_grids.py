@@ -16,6 +16,7 @@ VALUE_BASED = (
     "dqn-mask",
     "dqn-mask-select",
     "dqn-mask-floor",
+    "dqn-mask-elim",
     "dqn-penalty-0.01",
     "dqn-penalty-0.1",
     "dqn-none",

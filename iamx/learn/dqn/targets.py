@@ -1,5 +1,6 @@
 """The value-based computations, as pure functions of tensors: Q-values from the heads, the
-(masked) greedy choice, ε-greedy, the BDQ target, the Huber TD loss and the floor term.
+(masked) greedy choice, ε-greedy, the BDQ target, the Huber TD loss, the floor term and
+the validity head's loss.
 
 Shapes: B states, K components, W = max n_k. Q-values are padded (B, K, W) through a
 `PaddedLayout` (the PPO path's), pads at -inf so that no max or argmax can pick them;
@@ -25,6 +26,7 @@ __all__ = [
     "effective_valid",
     "epsilon_greedy",
     "floor_loss",
+    "validity_loss",
     "greedy_actions",
     "padded_valid",
     "q_values",
@@ -164,6 +166,21 @@ def floor_loss(q: Tensor, valid: Tensor, real: Tensor, margin: float) -> Tensor:
     excess = F.relu(q - best_valid + margin).masked_fill(~invalid, 0.0)
     per_row = excess.sum(-1) / invalid.sum(-1).clamp(min=1)
     return per_row[rows].mean()
+
+
+def validity_loss(layout: PaddedLayout, logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    """dqn-mask-elim's term: the binary cross-entropy of the validity head's logits (B,
+    sum(nvec)) against the stored masks (B, sum(nvec)), a row with no valid action counted
+    all-valid as everywhere else, averaged over the real entries; and the share of those
+    entries the head gets wrong (logit > 0 for valid), for the log."""
+    real = layout.real.unsqueeze(0).expand(logits.shape[0], -1, -1)
+    target = effective_valid(layout, padded_valid(layout, mask), logits.shape[0])
+    z = layout.gather(logits, 0.0)[real]
+    t = target[real]
+    loss = F.binary_cross_entropy_with_logits(z, t.to(z.dtype))
+    with torch.no_grad():
+        error = ((z > 0) != t).float().mean()
+    return loss, error
 
 
 def behaviour_entropy(layout: PaddedLayout, valid: Tensor | None, epsilon: float) -> Tensor:

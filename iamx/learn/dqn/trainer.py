@@ -47,6 +47,7 @@ from iamx.learn.dqn.targets import (
     padded_valid,
     q_values,
     td_loss,
+    validity_loss,
 )
 from iamx.learn.dqn.variants import DQNVariant, get_dqn_variant
 from iamx.learn.normalizer import ObsNormalizer
@@ -104,8 +105,15 @@ class DQNTrainer(Trainer):
         if cfg.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
             self.target = self.target.to(memory_format=torch.channels_last)
-        self.param_groups = {"q": list(self.model.parameters())}
+        self.param_groups = {"q": self.model.q_parameters()}
         self.optimizers = {"q": torch.optim.Adam(self.param_groups["q"], lr=cfg.learning_rate)}
+        if self.model.validity is not None:
+            # its own optimiser, out of the Q group's gradient clipping, so that the Q-values
+            # train exactly as without it
+            self.param_groups["validity"] = list(self.model.validity.parameters())
+            self.optimizers["validity"] = torch.optim.Adam(
+                self.param_groups["validity"], lr=cfg.learning_rate
+            )
         self.normalizer = ObsNormalizer(desc.obs_shape) if cfg.norm_obs else None
         self.layout = PaddedLayout(self.nvec, self.device)
 
@@ -128,6 +136,7 @@ class DQNTrainer(Trainer):
             trunk=cfg.trunk,
             mlp_hidden=cfg.mlp_hidden,
             mlp_layers=cfg.mlp_layers,
+            validity=self.variant.learns_mask,
         )
 
     # ---- the schedule -----------------------------------------------------------------------
@@ -176,6 +185,8 @@ class DQNTrainer(Trainer):
             self._observe(self.next_obs)
             self.tracker.clear()
         learn: dict[str, list[float]] = {"td_loss": [], "floor_loss": [], "q_mean": []}
+        if variant.learns_mask:
+            learn.update(validity_loss=[], validity_error=[])
         timers = {"update_s": 0.0, "sample_s": 0.0, "target_s": 0.0}
         entropy: float | None = None
         penalty = variant.penalty
@@ -293,11 +304,19 @@ class DQNTrainer(Trainer):
         if variant.floor:
             fl = floor_loss(q, valid, layout.real, cfg.dqn_margin)
             loss = loss + cfg.dqn_floor_coef * fl
-        opt = self.optimizers["q"]
-        opt.zero_grad(set_to_none=True)
+        vl = ve = None
+        if variant.learns_mask:
+            # a network of its own: this loss reaches nothing of the Q-network's
+            vl, ve = validity_loss(
+                layout, self.model.validity_logits(obs), torch.as_tensor(b["mask"], device=dev)
+            )
+            loss = loss + vl
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(self.param_groups["q"], cfg.max_grad_norm)
-        opt.step()
+        for opt in self.optimizers.values():
+            opt.step()
         self.grad_steps += 1
         with torch.no_grad():
             stats = {
@@ -305,9 +324,13 @@ class DQNTrainer(Trainer):
                 "floor_loss": fl.item(),
                 "q_mean": q.gather(-1, actions.unsqueeze(-1)).mean().item(),
             }
+            if vl is not None and ve is not None:
+                stats["validity_loss"] = vl.item()
+                stats["validity_error"] = ve.item()
             if valid is not None and diagnose:
-                # how often the unmasked argmax breaks the mask: what greedy MR evaluation plays
-                chosen = greedy_actions(layout, q, None)
+                # how often the mask-removed argmax breaks the mask: what greedy MR evaluation
+                # plays (dqn-mask-elim: over its predicted valid actions)
+                chosen = greedy_actions(layout, q, self._mr_valid(obs))
                 allowed = effective_valid(layout, valid, q.shape[0])
                 ok = allowed.gather(-1, chosen.unsqueeze(-1)).squeeze(-1).all(dim=-1)
                 stats["greedy_invalid"] = 1.0 - ok.float().mean().item()
@@ -389,10 +412,20 @@ class DQNTrainer(Trainer):
             else None
         )
         with torch.no_grad():
-            q = self._q(self.model, self._net_input(obs), None, for_target=False)
+            x = self._net_input(obs)
+            q = self._q(self.model, x, None, for_target=False)
+            if mask_removed:
+                valid = self._mr_valid(x)
             if deterministic:
                 return greedy_actions(self.layout, q, valid)
             return epsilon_greedy(self.layout, q, valid, self.cfg.dqn_eps_end)
+
+    def _mr_valid(self, x: torch.Tensor) -> torch.Tensor | None:
+        """What a mask-removed choice ranges over, padded: the actions dqn-mask-elim's validity
+        head predicts valid (logit > 0), or None (all actions) for every other variant."""
+        if not self.variant.learns_mask:
+            return None
+        return padded_valid(self.layout, self.model.validity_logits(x) > 0)
 
     # ---- checkpoints and the policy file ------------------------------------------------------
     def _value_keys(self) -> set[str]:

@@ -1,28 +1,33 @@
 """The value-based variants as data: THE place where dqn-mask, dqn-mask-select, dqn-mask-floor,
-dqn-penalty-R and dqn-none differ. One value-based loop (`iamx.learn.dqn.trainer`) reads a
-:class:`DQNVariant`; nothing else branches on the name.
+dqn-mask-elim, dqn-penalty-R and dqn-none differ. One value-based loop
+(`iamx.learn.dqn.trainer`) reads a :class:`DQNVariant`; nothing else branches on the name.
 
 Every variant is Double DQN with action branching (BDQ): one Q-value per action of each
 component k, Q_k(s, a_k), and one target shared by the components,
 ``y = R_n + γ^n · mean_k Q_k^target(s', argmax_a Q_k^online(s', a))``.
-The mask can act in three places, and the loss can add one term:
+The mask can act in three places, the loss can add one term, and the mask-removed greedy
+choice is over all actions or over those a learned head predicts valid:
 
-===============  =========  =========  =========================  ===========  =======  ====
-variant          behaviour  greedy     target's next action       loss adds    penalty  MR
-                 (ε-greedy) choice     (argmax over)                           R        eval
-===============  =========  =========  =========================  ===========  =======  ====
-dqn-mask         masked     masked     valid actions of s'        –            0        yes
-dqn-mask-select  masked     masked     all actions of s'          –            0        yes
-dqn-mask-floor   masked     masked     valid actions of s'        floor term   0        yes
-dqn-penalty-R    unmasked   unmasked   all actions of s'          –            R        no
-dqn-none         unmasked   unmasked   all actions of s'          –            0        no
-===============  =========  =========  =========================  ===========  =======  ====
+===============  =========  =========  ==================  ============  =======  ==========
+variant          behaviour  greedy     target's next       loss adds     penalty  MR greedy
+                 (ε-greedy) choice     action (argmax                    R        over
+                                       over)
+===============  =========  =========  ==================  ============  =======  ==========
+dqn-mask         masked     masked     valid actions       –             0        all
+dqn-mask-select  masked     masked     all actions         –             0        all
+dqn-mask-floor   masked     masked     valid actions       floor term    0        all
+dqn-mask-elim    masked     masked     valid actions       mask's BCE    0        predicted
+                                                           (own head)             valid
+dqn-penalty-R    unmasked   unmasked   all actions         –             R        (no MR)
+dqn-none         unmasked   unmasked   all actions         –             0        (no MR)
+===============  =========  =========  ==================  ============  =======  ==========
 
 - **behaviour**: masked ε-greedy explores uniformly over each component's valid actions and
   exploits by the masked argmax; unmasked ε-greedy over all actions.
 - **greedy choice**: the argmax a masked evaluation plays (`iamx eval` without
   ``--mask-removed``). With the mask removed every variant plays its unmasked argmax (greedy)
-  or unmasked ε-greedy at the final ε (sampled).
+  or unmasked ε-greedy at the final ε (sampled); dqn-mask-elim both over the actions its
+  validity head predicts valid.
 - **target**: dqn-mask never bootstraps from an invalid action's Q-value, so those values are
   never trained (they stay where initialisation left them: the value-based analogue of
   on-policy masking); dqn-mask-select maximises over all actions, a common slip, so an
@@ -33,7 +38,18 @@ dqn-none         unmasked   unmasked   all actions of s'          –           
   pushes invalid values down), averaged over those rows and scaled by ``dqn_floor_coef``. It is
   zero exactly when every invalid action sits at least ``dqn_margin`` below the best valid one,
   so that the unmasked greedy policy plays valid actions (action elimination in the spirit of
-  Zahavy et al. 2018, "Learn What Not to Learn").
+  Zahavy et al. 2018, "Learn What Not to Learn"). Measured on Taxi: it trains the shared
+  outputs of pick-up and drop-off down in the 484 of 500 states where each is invalid, and
+  the network then values them as low in the 16 where they are valid, so the rewarding moves
+  are never chosen greedily and the delivery reward is not learned (results/FINDINGS.md,
+  "Value-based masking").
+- **mask's BCE** (dqn-mask-elim, `iamx.learn.dqn.targets.validity_loss`): an action
+  elimination network, the Q-network's trunk with parameters of its own and a logit per action
+  (`iamx.learn.dqn.qnet`), learns the mask itself by binary cross-entropy against the stored
+  masks (an empty row counted all-valid), with an Adam of its own at the run's learning rate.
+  The Q-values train exactly as dqn-mask's; with the mask removed the agent plays its argmax
+  over the actions that network predicts valid (logit > 0; a row predicted all-invalid: all
+  actions), so it carries its own eliminator instead of reshaping Q.
 - **penalty R**: the training reward is reduced by R per invalid action (μRTS: null + busy +
   owner), as for PPO's penalty-R; logged returns are before the penalty.
 
@@ -52,6 +68,7 @@ from dataclasses import dataclass
 
 __all__ = [
     "DQN_MASK",
+    "DQN_MASK_ELIM",
     "DQN_MASK_FLOOR",
     "DQN_MASK_SELECT",
     "DQN_NONE",
@@ -71,8 +88,8 @@ class DQNVariant:
     """One row of the value-based variant table (module docstring)."""
 
     name: str
-    """Canonical name: "dqn-mask", "dqn-mask-select", "dqn-mask-floor", "dqn-penalty-<R>",
-    "dqn-none"."""
+    """Canonical name: "dqn-mask", "dqn-mask-select", "dqn-mask-floor", "dqn-mask-elim",
+    "dqn-penalty-<R>", "dqn-none"."""
     behaviour_masked: bool
     """ε-greedy during training over valid actions only (True) or over all actions."""
     greedy_masked: bool
@@ -87,13 +104,19 @@ class DQNVariant:
     """Whether the masking-removed evaluation after each interval applies (masked variants)."""
     summary: str = ""
     """One line for help texts and reports."""
+    learns_mask: bool = False
+    """A validity head learns the mask; the mask-removed choice is over its predicted valid
+    actions (dqn-mask-elim)."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.penalty) or self.penalty < 0:
             raise ValueError(f"expected a finite penalty R ≥ 0, actual {self.penalty!r}")
-        if (self.target_masked or self.floor) and not self.behaviour_masked:
-            # the target's and the floor's masks are those the masked rollout stored
-            raise ValueError(f"variant {self.name!r}: a masked target or floor needs the mask")
+        if (self.target_masked or self.floor or self.learns_mask) and not self.behaviour_masked:
+            # the target's, the floor's and the validity head's masks are those the masked
+            # rollout stored
+            raise ValueError(
+                f"variant {self.name!r}: a masked target, floor or validity head needs the mask"
+            )
 
     @property
     def family(self) -> str:
@@ -145,6 +168,18 @@ DQN_MASK_FLOOR = DQNVariant(
     summary="dqn-mask plus a margin loss pushing invalid Q-values below the valid ones",
 )
 
+DQN_MASK_ELIM = DQNVariant(
+    name="dqn-mask-elim",
+    behaviour_masked=True,
+    greedy_masked=True,
+    target_masked=True,
+    floor=False,
+    penalty=0.0,
+    mr_eval=True,
+    summary="dqn-mask plus a head that learns the mask; unmasked it plays the predicted valid",
+    learns_mask=True,
+)
+
 DQN_NONE = DQNVariant(
     name="dqn-none",
     behaviour_masked=False,
@@ -171,13 +206,14 @@ def dqn_penalty_variant(r: float) -> DQNVariant:
     )
 
 
-_FIXED = {v.name: v for v in (DQN_MASK, DQN_MASK_SELECT, DQN_MASK_FLOOR, DQN_NONE)}
+_FIXED = {v.name: v for v in (DQN_MASK, DQN_MASK_SELECT, DQN_MASK_FLOOR, DQN_MASK_ELIM, DQN_NONE)}
 
 #: Names :func:`get_dqn_variant` accepts; ``dqn-penalty-<R>`` takes any finite R ≥ 0.
 DQN_VARIANT_NAMES: tuple[str, ...] = (
     "dqn-mask",
     "dqn-mask-select",
     "dqn-mask-floor",
+    "dqn-mask-elim",
     "dqn-penalty-<R>",
     "dqn-none",
 )
