@@ -380,6 +380,10 @@ class Trainer:
         shape = self.desc.obs_shape
         return (shape[-1], *shape[:-1]) if self.desc.obs_kind == "image" else shape
 
+    evaluation_observes = True
+    """Whether the MR evaluation during training updates the normaliser: the study's PPO does, so
+    its runs do; a value-based run does not (`DQNTrainer`)."""
+
     def _observe(self, raw: np.ndarray) -> None:
         """Every observation the games return updates the normaliser first (as in the study)."""
         if self.normalizer is not None:
@@ -874,15 +878,17 @@ class Trainer:
     ) -> list[dict[str, Any]]:
         """Play `steps` environment steps (split over env's games) from a fresh reset, without
         learning; return the completed episodes. With `mask_removed` the unmasked policy π
-        samples; otherwise the variant's behaviour policy. Observations still update
-        the shared normaliser, as in the study."""
+        samples; otherwise the variant's behaviour policy. Observations update the shared
+        normaliser if `evaluation_observes` (PPO's runs, as in the study)."""
         obs, _ = env.reset()
-        self._observe(obs)
+        observe = self.evaluation_observes
+        if observe:
+            self._observe(obs)
         tracker = EpisodeTracker(env.num_envs, self.desc.invalid_names)
         episodes: list[dict[str, Any]] = []
         for _ in range(math.ceil(steps / env.num_envs)):
             actions = self.act(env, obs, mask_removed=mask_removed, deterministic=deterministic)
-            obs, reward, done, info = self._step_env(env, actions)
+            obs, reward, done, info = self._step_env(env, actions, observe=observe)
             episodes += tracker.add(reward, info["invalid"], done)
         return episodes
 

@@ -193,6 +193,18 @@ def test_mr_evaluation_plays_the_unmasked_q_function(tmp_path):
     assert not mask[0, picks].all()
 
 
+def test_a_value_based_mr_evaluation_leaves_the_normaliser_alone(tmp_path):
+    """Unlike the study's PPO, whose evaluation observes (its protocol), a
+    value-based run's training must not depend on how it plays without its mask."""
+    trainer = DQNTrainer(tiny("dqn-mask", mr_num_envs=2), tmp_path / "run")
+    assert trainer.normalizer is not None
+    before = (trainer.normalizer.count, trainer.normalizer.mean.copy())
+    episodes = trainer.evaluate(trainer.mr_env, 400, mask_removed=True)
+    assert episodes  # it played whole games
+    assert trainer.normalizer.count == before[0]
+    assert np.array_equal(trainer.normalizer.mean, before[1])
+
+
 def test_replay_n_step_returns_stop_at_an_episode_end(tmp_path):
     buf = ReplayBuffer(
         tmp_path / "replay",
@@ -260,9 +272,10 @@ def test_validity_loss_learns_the_mask_and_counts_an_empty_row_valid():
 
 def test_dqn_mask_elim_trains_its_q_values_as_dqn_mask_does(tmp_path):
     """The elimination network shares nothing with the Q-network and draws its initialisation
-    from a forked RNG: the Q-network's weights after training equal dqn-mask's bit for bit,
-    while the elimination network has learned (its loss logged, falling)."""
-    kw = dict(total_steps=3 * 32, mr_eval=False)
+    from a forked RNG, and the MR evaluations (which play differently) do not move the
+    normaliser: the Q-network's weights after training equal dqn-mask's bit for bit, while the
+    elimination network has learned (its loss logged, falling)."""
+    kw = dict(total_steps=3 * 32, mr_interval=1, mr_steps=64, mr_num_envs=2)
     # one after the other: a trainer seeds torch's global RNG when it is made
     mask_run = DQNTrainer(tiny("dqn-mask", **kw), tmp_path / "mask")
     mask_run.run()

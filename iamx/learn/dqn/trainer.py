@@ -86,6 +86,10 @@ class DQNTrainer(Trainer):
     arguments are `Trainer`'s)."""
 
     variant: DQNVariant  # type: ignore[assignment]
+    # Not the study's protocol, so not its quirk: the MR evaluation leaves the normaliser alone,
+    # and a run's training never depends on how it plays without its mask (what keeps
+    # dqn-mask-elim's Q-values dqn-mask's on a normalised env such as μRTS).
+    evaluation_observes = False
 
     def __init__(
         self,
