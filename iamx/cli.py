@@ -33,24 +33,41 @@ def _cmd_maps(args: argparse.Namespace) -> int:
 
 
 def _cmd_envs(args: argparse.Namespace) -> int:
-    from iamx.envs.census import census
+    from iamx.envs.census import census, random_return
 
+    if args.episodes < 0:
+        raise ValueError(f"--episodes: expected 0 (no play) or more, got {args.episodes}")
     # every env first, so that bad input prints one line and no half table
     found = [census(source, steps=args.steps, seed=args.seed) for source in args.envs]
-    print("| env | action space | mask | solve threshold | hidden (joint) | hidden per component |")
-    print("|---|---|---|---:|---:|---|")
-    for c in found:
+    played = [
+        random_return(source, episodes=args.episodes, seed=args.seed) if args.episodes else None
+        for source in args.envs
+    ]
+    extra = (" masked random return |", "---:|") if args.episodes else ("", "")
+    print(
+        "| env | action space | mask | solve threshold | hidden (joint) | hidden per component |"
+        + extra[0]
+    )
+    print("|---|---|---|---:|---:|---|" + extra[1])
+    for c, r in zip(found, played, strict=True):
         threshold = "–" if c.solve_threshold is None else f"{c.solve_threshold:g}"
         per = "–" if c.discrete else ", ".join(f"{h:.1%}" for h in c.components)
+        ret = "" if r is None else f" {r.mean:.4g} ± {r.std:.3g} |"
         print(
             f"| {c.source} | {c.action_space} | {c.mask_source} | {threshold} | {c.joint:.1%} "
-            f"| {per} |"
+            f"| {per} |{ret}"
         )
     print(
         f"\nhidden: the mean share of the action space the mask forbids over the states of "
         f"{found[0].steps} steps of masked random play (seed {args.seed}); joint = 1 - prod_k "
         "valid_k / n_k, the mask factorising per component (sb3-contrib's flat layout)"
     )
+    if args.episodes:
+        print(
+            f"masked random return: the mean (± std) episodic return of masked uniform random "
+            f"play over {played[0].episodes} episodes (seed {args.seed}), the floor of `iamx "
+            "report`'s MR retention"
+        )
     return EXIT_OK
 
 
@@ -536,8 +553,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from iamx.report import build_report
     from iamx.report.build import check_output_dir, check_output_file, read_notes
     from iamx.report.metrics import ReportError
+    from iamx.report.retention import check_floor
 
     # Checked here too so that the message names the flag; build_report checks the folders.
+    check_floor(args.retention_floor)
     if args.out is not None:
         check_output_file(args.out, "--out")
     if args.plots is not None:
@@ -565,6 +584,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         reference=reference,
         prefer=args.prefer,
         finished_only=args.finished_only,
+        retention_floor=args.retention_floor,
     )
     if args.out is None:
         print(text, end="")  # the text ends with a newline: stdout gets what --out would
@@ -695,6 +715,13 @@ def build_parser() -> argparse.ArgumentParser:
         "envs", nargs="+", metavar="ENV", help="study maps, μRTS XML files, gymnasium ids"
     )
     p.add_argument("--steps", type=int, default=4096, help="steps of masked random play")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=1000,
+        help="episodes of masked random play whose mean return is printed (the floor of `iamx "
+        "report`'s MR retention; 0: none, the census alone)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the play and of the games")
 
     p = add("verify-env", _cmd_verify_env, "replay reference traces and compare every step")
@@ -970,6 +997,17 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="leave out of the tables and figures every run whose log is not finished (still "
         "training, or cut off), listing them as pending (default: use them, marked partial)",
+    )
+    p.add_argument(
+        "--retention-floor",
+        default="random",
+        metavar="{random,worst}",
+        help="the floor MR retention, (MR - floor) / (trained - floor), is measured above. "
+        "random: each environment's mean return under masked uniform random play (1000 "
+        "episodes, seed 0, what `iamx envs ENV` prints), so 0 is no better than random play "
+        "and a run's retention depends on its environment alone; worst: 0, or the lowest "
+        "return of any run of the domain in the report, which moves with the runs reported "
+        "(default: random)",
     )
     p.add_argument(
         "--paper-compat",

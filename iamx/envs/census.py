@@ -47,7 +47,17 @@ import numpy as np
 
 from iamx.envs.description import EnvDescription, resolve_env
 
-__all__ = ["CENSUS_STEPS", "Census", "census", "hidden_shares", "iamx_env_ids"]
+__all__ = [
+    "CENSUS_STEPS",
+    "RANDOM_ENVS",
+    "RANDOM_EPISODES",
+    "Census",
+    "RandomReturn",
+    "census",
+    "hidden_shares",
+    "iamx_env_ids",
+    "random_return",
+]
 
 CENSUS_STEPS = 4096
 """Steps of masked random play (over all games) that `iamx envs` reads masks over by default."""
@@ -142,6 +152,51 @@ def _resolve(source: str) -> EnvDescription:
         ) from None
 
 
+def _checked(what: str, source: str | EnvDescription, **counts: int) -> EnvDescription:
+    """`source` resolved for masked random play, each of `counts` checked >= 1 (ValueError)."""
+    for name, value in counts.items():
+        if value < 1:
+            raise ValueError(f"{what}: {name} must be >= 1, got {value}")
+    desc = source if isinstance(source, EnvDescription) else _resolve(source)
+    if desc.kwargs.get("mask_mode") in ("full", "FULL"):
+        raise ValueError(
+            f"{what}: {desc.source} with mask_mode 'full' conditions the action type and "
+            "parameters on the chosen unit, which one flat mask per state cannot show; use "
+            "'paper' or 'exact', as the learners do"
+        )
+    return desc
+
+
+class _RandomPlay:
+    """Masked random play in `num_envs` games of `desc` (SAME_STEP autoreset, as the trainer
+    steps them), one RNG seeded `seed` drawing every action: what `census` and
+    `random_return` both measure, so that one seed gives one trajectory for both."""
+
+    def __init__(self, desc: EnvDescription, num_envs: int, seed: int) -> None:
+        from iamx.envs.masked import make_vec_env  # the vector layer: only when play runs
+
+        self.desc = desc
+        self.env = make_vec_env(desc, num_envs, seed=seed)
+        self.rng = np.random.default_rng(seed)
+        self.env.reset(seed=seed)
+        self.space = repr(self.env.single_action_space)
+
+    def __enter__(self) -> _RandomPlay:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.env.close()
+
+    def step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One step of every game: (the masks acted on (N, sum(nvec)), reward (N,), done (N,))."""
+        masks = np.asarray(self.env.action_masks(), bool)
+        _, reward, terminated, truncated, _ = self.env.step(
+            _masked_random(masks, self.desc.nvec, self.rng)
+        )
+        done = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+        return masks, np.asarray(reward, np.float64), done
+
+
 def census(
     source: str | EnvDescription,
     *,
@@ -157,37 +212,19 @@ def census(
             extra), `MaskError` (no mask under any convention, naming those tried), or steps /
             num_envs below 1.
     """
-    from iamx.envs.masked import make_vec_env  # the vector layer: only when a census runs
-
-    for name, value in (("steps", steps), ("num_envs", num_envs)):
-        if value < 1:
-            raise ValueError(f"census: {name} must be >= 1, got {value}")
-    desc = source if isinstance(source, EnvDescription) else _resolve(source)
-    if desc.kwargs.get("mask_mode") in ("full", "FULL"):
-        raise ValueError(
-            f"census: {desc.source} with mask_mode 'full' conditions the action type and "
-            "parameters on the chosen unit, which one flat mask per state cannot show; use "
-            "'paper' or 'exact', as the learners do"
-        )
-    env = make_vec_env(desc, num_envs, seed=seed)
-    rng = np.random.default_rng(seed)
+    desc = _checked("census", source, steps=steps, num_envs=num_envs)
     components, joint, states, episodes = [], [], 0, 0
-    try:
-        env.reset(seed=seed)
-        space = repr(env.single_action_space)
+    with _RandomPlay(desc, num_envs, seed) as play:
         for _ in range(-(-steps // num_envs)):
-            masks = np.asarray(env.action_masks(), bool)
+            masks, _, done = play.step()
             per, together = hidden_shares(masks, desc.nvec)
             components.append(per.sum(axis=0))
             joint.append(together.sum())
             states += masks.shape[0]
-            _, _, terminated, truncated, _ = env.step(_masked_random(masks, desc.nvec, rng))
-            episodes += int(np.sum(np.asarray(terminated) | np.asarray(truncated)))
-    finally:
-        env.close()
+            episodes += int(np.sum(done))
     return Census(
         source=desc.source,
-        action_space=space,
+        action_space=play.space,
         nvec=desc.nvec,
         mask_source=desc.mask_source,
         solve_threshold=desc.solve_threshold,
@@ -196,4 +233,76 @@ def census(
         episodes=episodes,
         components=tuple(float(c) for c in np.sum(components, axis=0) / states),
         joint=float(np.sum(joint) / states),
+    )
+
+
+RANDOM_EPISODES = 1000
+"""Episodes of masked random play whose mean return `random_return` gives by default: enough
+that a game won or lost by 1 (Leduc, Connect Four, chess) has its mean within about ±0.06 (two
+standard errors), at seconds per env (Taxi's 200-step episodes, chess's board copies: tens)."""
+RANDOM_ENVS = 50
+"""Games `random_return` plays at once, 20 episodes each by default: μRTS steps them in one
+compiled batch (1000 episodes of 4x4 in about 1 s, against 15 s in 4 games)."""
+
+
+@dataclass(frozen=True)
+class RandomReturn:
+    """The episodic return of masked uniform random play in one environment."""
+
+    source: str
+    episodes: int
+    """Episodes played to their end (terminated or truncated), each game its share of them."""
+    steps: int
+    """Steps taken over all games until the last of them finished its share."""
+    seed: int
+    mean: float
+    """Mean return over the episodes (undiscounted, the env's reward as the trainer logs it)."""
+    std: float
+    """Their population standard deviation."""
+
+
+def random_return(
+    source: str | EnvDescription,
+    *,
+    episodes: int = RANDOM_EPISODES,
+    num_envs: int = RANDOM_ENVS,
+    seed: int = 0,
+) -> RandomReturn:
+    """The mean episodic return of masked uniform random play in `source`: each action component
+    drawn uniformly among its valid entries (any entry where none is), as `census` plays.
+
+    `episodes` are split among `num_envs` games as evenly as may be (game i plays its first
+    ``episodes // num_envs`` episodes, one more for the first ``episodes % num_envs``), so that
+    the mean is over whole episodes from reset and is not tilted towards short ones, as
+    stopping at the first `episodes` to end anywhere would be. Seeded by `seed` (the games and
+    the draws): the same call gives the same numbers.
+
+    Raises:
+        ValueError: as `census` (an unknown env, a missing extra, no mask), or episodes /
+            num_envs below 1.
+    """
+    desc = _checked("random return", source, episodes=episodes, num_envs=num_envs)
+    num_envs = min(num_envs, episodes)  # a game with no episode to play would only cost steps
+    quota = np.full(num_envs, episodes // num_envs)
+    quota[: episodes % num_envs] += 1
+    running = np.zeros(num_envs, np.float64)
+    played: list[list[float]] = [[] for _ in range(num_envs)]
+    steps = 0
+    with _RandomPlay(desc, num_envs, seed) as play:
+        while any(len(p) < q for p, q in zip(played, quota, strict=True)):
+            _, reward, done = play.step()
+            running += reward
+            steps += num_envs
+            for e in np.flatnonzero(done):
+                if len(played[e]) < quota[e]:
+                    played[e].append(float(running[e]))
+                running[e] = 0.0
+    returns = np.array([r for p in played for r in p], np.float64)
+    return RandomReturn(
+        source=desc.source,
+        episodes=len(returns),
+        steps=steps,
+        seed=seed,
+        mean=float(returns.mean()),
+        std=float(returns.std()),
     )

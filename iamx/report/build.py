@@ -838,6 +838,7 @@ def build_report(
     reference: PathLike | Reference | None = None,
     prefer: Sequence[PathLike] = (),
     finished_only: bool = False,
+    retention_floor: str = "random",
 ) -> str:
     """Build the report of every run under `results_dir` (one folder or several) and return it.
 
@@ -877,6 +878,10 @@ def build_report(
         finished_only: leave out every run whose log is not finished (still training, or cut
             off), listing them as pending (`without_unfinished`, `iamx report
             --finished-only`); by default they are used, marked "(partial)".
+        retention_floor: the floor MR retention is measured above (`retention.FLOORS`):
+            "random" (default), each environment's masked random return, measured here once
+            per environment; "worst", the domain's worst run in the report or 0
+            (`iamx report --retention-floor`; `iamx.report.retention` says why).
 
     Raises ReportError, before anything is written, if a results folder does not exist, is a
     file, holds no run (with `require_runs`) or shares a run id with another that is a
@@ -919,21 +924,26 @@ def build_report(
             metrics=[r.metrics for r in loaded.runs],
             reference=published,
         )
-        # a census per env: only where the figure is drawn, its numbers then tabled too
+        # a census (and the random floor's play) per env: only where the figure is drawn, its
+        # numbers then tabled too
         from iamx.report.retention import (
             HiddenFractions,
+            RandomReturns,
             hidden_markdown,
+            measure_retention,
             retention_markdown,
-            retention_points,
             write_retention,
         )
 
         fractions = HiddenFractions()
+        floors = RandomReturns() if retention_floor == "random" else None
         metrics = [r.metrics for r in loaded.runs]
-        plots += filter(None, [write_retention(metrics, plots_dir, fractions)])
+        how = {"floor": retention_floor, "random": floors}
+        plots += filter(None, [write_retention(metrics, plots_dir, fractions, **how)])
         if metrics:
-            hidden = hidden_markdown(metrics, fractions)
-            kept = retention_markdown(retention_points(metrics, fractions))
+            hidden = hidden_markdown(metrics, fractions, floors)
+            measured = measure_retention(metrics, fractions, **how)
+            kept = retention_markdown(measured.points, retention_floor, measured.at_floor)
             if kept:
                 hidden += "\n## MR retention per environment\n\n" + kept
     if fmt == "csv":

@@ -10,12 +10,26 @@ One mark per run that has an MR result, one colour per algorithm:
 - **y, MR retention**: how much of its trained return a policy keeps with its mask removed,
   ``(MR - floor) / (trained - floor)``, with the trained return the mean of the last training
   episodes and MR the mean of the last MR evaluation episodes (sampled, as Table 2's columns).
-  Returns are normalised per domain by ``floor``: 0 where every run of the domain has
-  non-negative returns (μRTS, Knapsack: retention is then the plain share MR / trained), else
-  the lowest trained or MR return of any of the domain's runs in the report (card and board
-  games lose -1 for an illegal move, JobShop's returns are negative makespans), so that 0 is
-  the worst any run of the domain did and 1 keeps the whole trained return. A run whose trained
-  return is at the floor has no share to keep and is left out.
+
+The floor normalises returns per domain (`iamx report --retention-floor`, `FLOORS`):
+
+- ``random`` (the default): the mean episodic return of **masked uniform random play** in the
+  environment (each action component drawn uniformly among its valid entries, any entry where
+  none is valid: `iamx.envs.census.random_return`), over `RANDOM_EPISODES` episodes with seed 0,
+  measured once per environment and report (`RandomReturns`), the number `iamx envs ENV`
+  prints. So 0 is no better than masked random play, 1 keeps the whole trained return, and
+  below 0 the unmasked policy does worse than acting at random among the valid actions (it
+  takes invalid ones). The floor is a property of the environment alone: a run's retention
+  does not change with which other runs are in the report.
+- ``worst``: 0 where every run of the domain has non-negative returns (μRTS, Knapsack:
+  retention is then the plain share MR / trained), else the lowest trained or MR return of any
+  of the domain's runs in the report (card and board games lose -1 for an illegal move,
+  JobShop's returns are negative makespans). It depends on the runs reported: the domain's
+  worst run reads 0, and on a domain whose worst run falls far below the rest (Taxi: an
+  unmasked policy's -10 per illegal move) every other run reads near 1.
+
+A run whose trained return is at or below its floor has no share to keep and is left out (the
+table says how many), and so are the runs of an environment whose floor could not be measured.
 
 Retention near 1 at every hidden fraction says masking's benefit carries over; a fall with the
 hidden fraction says the unmasked policy loses more as the mask hides more.
@@ -34,14 +48,21 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from iamx.envs.census import CENSUS_STEPS, Census
+from iamx.envs.census import CENSUS_STEPS, RANDOM_EPISODES, Census, RandomReturn
 from iamx.report.metrics import RunMetrics
 
 __all__ = [
     "CENSUS_STEPS_REPORT",
+    "FLOORS",
     "MR_RETENTION_PNG",
+    "RANDOM_EPISODES",
+    "RETENTION_FLOOR",
     "HiddenFractions",
+    "RandomReturns",
+    "Retention",
     "RetentionPoint",
+    "check_floor",
+    "measure_retention",
     "retention_figure",
     "retention_points",
     "write_retention",
@@ -53,7 +74,45 @@ CENSUS_STEPS_REPORT = CENSUS_STEPS
 default, with its seed 0, so that `iamx envs ENV` prints the very number a report plots."""
 
 
-class HiddenFractions:
+FLOORS = ("random", "worst")
+"""The floors retention can be measured above (module docstring)."""
+RETENTION_FLOOR = "random"
+"""The default: masked random play's return, a property of the environment alone."""
+
+
+def check_floor(floor: str) -> str:
+    """`floor` if it is one of `FLOORS`; else ValueError, one line naming them."""
+    if floor not in FLOORS:
+        raise ValueError(f"--retention-floor: expected one of {', '.join(FLOORS)}, got {floor!r}")
+    return floor
+
+
+class _PerEnv:
+    """A number measured once per env source; one that cannot be measured (its extra is not
+    installed here, an unknown id: a ValueError or ImportError) is None, its reason kept in
+    `failures`."""
+
+    def __init__(self, measure: Callable[[str], object]) -> None:
+        self._measure = measure
+        self._cache: dict[str, float | None] = {}
+        self.failures: dict[str, str] = {}
+
+    def _value(self, source: str, measured: object) -> float:
+        return float(measured)  # type: ignore[arg-type]
+
+    def __call__(self, source: str) -> float | None:
+        if source not in self._cache:
+            try:
+                measured = self._measure(source)
+            except (ValueError, ImportError) as e:  # a missing extra is both
+                self._cache[source] = None
+                self.failures[source] = str(e)
+            else:
+                self._cache[source] = self._value(source, measured)
+        return self._cache[source]
+
+
+class HiddenFractions(_PerEnv):
     """The hidden fraction of each environment, measured once (`iamx.envs.census`).
 
     `measure` maps an env source to its census (default: `CENSUS_STEPS_REPORT` steps, seed 0,
@@ -63,24 +122,35 @@ class HiddenFractions:
     """
 
     def __init__(self, measure: Callable[[str], Census | float] | None = None) -> None:
-        self._measure = measure or _census_joint
-        self._cache: dict[str, float | None] = {}
-        self.failures: dict[str, str] = {}
+        super().__init__(measure or _census_joint)
         self.censuses: dict[str, Census] = {}
 
-    def __call__(self, source: str) -> float | None:
-        if source not in self._cache:
-            try:
-                value = self._measure(source)
-            except (ValueError, ImportError) as e:  # a missing extra is both
-                self._cache[source] = None
-                self.failures[source] = str(e)
-            else:
-                if isinstance(value, Census):
-                    self.censuses[source] = value
-                    value = value.joint
-                self._cache[source] = float(value)
-        return self._cache[source]
+    def _value(self, source: str, measured: object) -> float:
+        if isinstance(measured, Census):
+            self.censuses[source] = measured
+            return measured.joint
+        return super()._value(source, measured)
+
+
+class RandomReturns(_PerEnv):
+    """The mean return of masked uniform random play in each environment, measured once: the
+    ``random`` floor (module docstring).
+
+    `measure` maps an env source to its play (default: `RANDOM_EPISODES` episodes, seed 0,
+    `iamx.envs.census.random_return`, what `iamx envs SOURCE` prints) or to its mean return
+    alone; an env it cannot play is None, and its runs get no mark. `played` keeps each full
+    result, for the report's table (`hidden_markdown`).
+    """
+
+    def __init__(self, measure: Callable[[str], RandomReturn | float] | None = None) -> None:
+        super().__init__(measure or _random_return)
+        self.played: dict[str, RandomReturn] = {}
+
+    def _value(self, source: str, measured: object) -> float:
+        if isinstance(measured, RandomReturn):
+            self.played[source] = measured
+            return measured.mean
+        return super()._value(source, measured)
 
 
 @functools.cache  # one census per env and process: reports built one after another share it
@@ -88,6 +158,13 @@ def _census_joint(source: str) -> Census:
     from iamx.envs.census import census
 
     return census(source, steps=CENSUS_STEPS_REPORT)
+
+
+@functools.cache  # as the census: once per env and process
+def _random_return(source: str) -> RandomReturn:
+    from iamx.envs.census import random_return
+
+    return random_return(source, episodes=RANDOM_EPISODES)
 
 
 @dataclass(frozen=True)
@@ -103,40 +180,84 @@ class RetentionPoint:
     """The domain's normalising floor (module docstring) the retention is measured above."""
 
 
-def _floor(runs: Sequence[RunMetrics]) -> float:
-    """The domain's normalising floor (module docstring)."""
+@dataclass(frozen=True)
+class Retention:
+    """The marks of ``mr_retention.png`` and what was left out of them."""
+
+    floor: str
+    """Which floor (`FLOORS`) the retention is measured above."""
+    points: tuple[RetentionPoint, ...]
+    at_floor: tuple[str, ...] = ()
+    """Run ids with an MR result whose trained return is at or below their floor: no share to
+    keep, so no mark."""
+
+
+def _worst(runs: Sequence[RunMetrics]) -> float:
+    """The ``worst`` floor of one domain's runs (module docstring)."""
     values = [m.train.r_episode for m in runs] + [m.mr.r_episode for m in runs]
     values = [float(v) for v in values if v is not None]
     return min(0.0, *values) if values else 0.0
 
 
-def retention_points(
-    metrics: Sequence[RunMetrics], hidden: Callable[[str], float | None]
-) -> list[RetentionPoint]:
-    """The figure's marks: every run with a trained and an MR (sampled) return whose env has a
-    hidden fraction, ordered by env and algorithm."""
+def measure_retention(
+    metrics: Sequence[RunMetrics],
+    hidden: Callable[[str], float | None],
+    *,
+    floor: str = RETENTION_FLOOR,
+    random: Callable[[str], float | None] | None = None,
+) -> Retention:
+    """The figure's marks above `floor` (module docstring): every run with a trained and an MR
+    (sampled) return whose env has a hidden fraction and a floor, ordered by env and algorithm.
+    `random` gives the ``random`` floor of an env source (default: a `RandomReturns`, which
+    plays it); ``worst`` plays nothing."""
+    check_floor(floor)
+    if floor == "random" and random is None:
+        random = RandomReturns()
     with_mr = [m for m in metrics if m.mr is not None and m.mr.r_episode is not None]
     with_mr = [m for m in with_mr if m.train.r_episode is not None]
     by_env: dict[str, list[RunMetrics]] = {}
     for m in with_mr:
         by_env.setdefault(m.map, []).append(m)
-    points = []
+    points, at_floor = [], []
     for env, runs in sorted(by_env.items()):
-        floor = _floor(runs)
-        fraction = hidden(runs[0].env.source or env)
+        source = runs[0].env.source or env
+        fraction = hidden(source)
         if fraction is None:
             continue
+        base = _worst(runs) if random is None or floor == "worst" else random(source)
+        if base is None:
+            continue
         for m in sorted(runs, key=lambda r: (r.algo, r.seed)):
-            span = float(m.train.r_episode) - floor
+            span = float(m.train.r_episode) - base
             if span <= 0:
-                continue  # trained at the floor: nothing to keep
-            share = (float(m.mr.r_episode) - floor) / span
-            points.append(RetentionPoint(m.run_id, env, m.algo, fraction, share, floor))
-    return points
+                at_floor.append(m.run_id)  # trained at or below the floor: nothing to keep
+                continue
+            share = (float(m.mr.r_episode) - base) / span
+            points.append(RetentionPoint(m.run_id, env, m.algo, fraction, share, base))
+    return Retention(floor, tuple(points), tuple(at_floor))
 
 
-def retention_figure(points: Sequence[RetentionPoint]) -> Figure | None:
-    """The scatter of `points` (module docstring); None without any."""
+def retention_points(
+    metrics: Sequence[RunMetrics],
+    hidden: Callable[[str], float | None],
+    *,
+    floor: str = RETENTION_FLOOR,
+    random: Callable[[str], float | None] | None = None,
+) -> list[RetentionPoint]:
+    """The marks of `measure_retention`, alone."""
+    return list(measure_retention(metrics, hidden, floor=floor, random=random).points)
+
+
+_FLOOR_WORDS = {
+    "random": "returns above each domain's masked random play (0: no better than it)",
+    "worst": "returns above each domain's floor (0, or its worst run)",
+}
+
+
+def retention_figure(
+    points: Sequence[RetentionPoint], floor: str = RETENTION_FLOOR
+) -> Figure | None:
+    """The scatter of `points` (module docstring), measured above `floor`; None without any."""
     if not points:
         return None
     from iamx.report.plots import DPI, FIGURE_WIDTH_IN, _color  # the report's page, colours
@@ -169,10 +290,10 @@ def retention_figure(points: Sequence[RetentionPoint]) -> Figure | None:
     ax.axhline(0.0, color="grey", linewidth=0.8)
     ax.set_xlim(0.0, 1.02)
     ax.set_xlabel("hidden fraction: mean share of the action space the mask forbids")
-    ax.set_ylabel("MR retention: MR / trained return")
+    ax.set_ylabel("MR retention: (MR - floor) / (trained - floor)")
     fig.suptitle(
         "What a policy keeps with its mask removed, against how much the mask hides\n"
-        "a mark per run; returns above each domain's floor (0, or its worst run)",
+        f"a mark per run; {_FLOOR_WORDS[check_floor(floor)]}",
         fontsize="medium",
     )
     ax.grid(alpha=0.3)
@@ -215,21 +336,32 @@ def write_retention(
     metrics: Sequence[RunMetrics],
     plots_dir: str | os.PathLike[str],
     hidden: Callable[[str], float | None] | None = None,
+    *,
+    floor: str = RETENTION_FLOOR,
+    random: Callable[[str], float | None] | None = None,
 ) -> Path | None:
-    """Draw ``mr_retention.png`` into `plots_dir` for `metrics`; the file, or None when no run
-    has a mark (no MR result, or no env whose hidden fraction could be measured)."""
+    """Draw ``mr_retention.png`` into `plots_dir` for `metrics`, retention above `floor`
+    (`measure_retention`); the file, or None when no run has a mark (no MR result, or no env
+    whose hidden fraction and floor could be measured)."""
     from iamx.report.plots import _save
 
-    figure = retention_figure(retention_points(metrics, hidden or HiddenFractions()))
+    kept = measure_retention(metrics, hidden or HiddenFractions(), floor=floor, random=random)
+    figure = retention_figure(kept.points, floor)
     if figure is None:
         return None
     return _save(figure, Path(plots_dir) / MR_RETENTION_PNG)
 
 
-def hidden_markdown(metrics: Sequence[RunMetrics], hidden: HiddenFractions) -> str:
+def hidden_markdown(
+    metrics: Sequence[RunMetrics],
+    hidden: HiddenFractions,
+    random: RandomReturns | None = None,
+) -> str:
     """The report's "Hidden fraction per environment" table: each environment of `metrics` as
-    `hidden` measured it (the x of ``mr_retention.png``), in Table 2's order; one it could not
-    measure says why (its runs have no mark). `iamx envs SOURCE` prints the same row."""
+    `hidden` measured it (the x of ``mr_retention.png``), in Table 2's order, with its masked
+    random return as `random` measured it (the ``random`` floor; no column without `random`);
+    one it could not measure says why (its runs have no mark). `iamx envs SOURCE` prints the
+    same row."""
     from iamx.report.table import map_sort_key
 
     sources: dict[str, str] = {}
@@ -242,13 +374,15 @@ def hidden_markdown(metrics: Sequence[RunMetrics], hidden: HiddenFractions) -> s
         c = hidden.censuses.get(source)
         if fraction is None:
             why = hidden.failures.get(source, "not measured").replace("|", "/")
-            rows.append(f"| {env} | – | – | not measured: {why} | – |")
+            cells = ["–", "–", f"not measured: {why}", "–"]
         elif c is None:
-            rows.append(f"| {env} | – | – | {fraction:.1%} | – |")
+            cells = ["–", "–", f"{fraction:.1%}", "–"]
         else:
             per = "–" if c.discrete else ", ".join(f"{h:.1%}" for h in c.components)
-            space = c.action_space.replace("|", "/")
-            rows.append(f"| {env} | {space} | {c.mask_source} | {c.joint:.1%} | {per} |")
+            cells = [c.action_space.replace("|", "/"), c.mask_source, f"{c.joint:.1%}", per]
+        if random is not None:
+            cells.append(_random_cell(random, source))
+        rows.append(f"| {env} | " + " | ".join(cells) + " |")
     steps = {c.steps for c in hidden.censuses.values()}
     shown = ", ".join(str(s) for s in sorted(steps)) or str(CENSUS_STEPS_REPORT)
     caption = (
@@ -256,21 +390,59 @@ def hidden_markdown(metrics: Sequence[RunMetrics], hidden: HiddenFractions) -> s
         f"forbids over the states of {shown} steps of masked random play (seed 0), the x of "
         "`mr_retention.png`; joint = 1 - prod_k valid_k / n_k over the components of a "
         "MultiDiscrete action, the mask factorising per component as the policy reads it "
-        "(`iamx.envs.census`). `iamx envs ENV` prints the same numbers."
+        "(`iamx.envs.census`)."
     )
-    table = [
-        "| environment | action space | mask | hidden (joint) | hidden per component |",
-        "|---|---|---|---:|---|",
-        *rows,
-    ]
-    return "\n".join([caption, "", *table]) + "\n"
+    header = "| environment | action space | mask | hidden (joint) | hidden per component |"
+    rule = "|---|---|---|---:|---|"
+    if random is not None:
+        played = {r.episodes for r in random.played.values()}
+        episodes = ", ".join(str(n) for n in sorted(played)) or str(RANDOM_EPISODES)
+        caption += (
+            " Masked random return: the mean (± std) episodic return of that play, each "
+            "action component drawn uniformly among its valid entries, over "
+            f"{episodes} episodes (seed 0), the floor of MR retention's default (`iamx report "
+            "--retention-floor random`): 0 retention is no better than this."
+        )
+        header += " masked random return |"
+        rule += "---:|"
+    caption += " `iamx envs ENV` prints the same numbers."
+    return "\n".join([caption, "", header, rule, *rows]) + "\n"
 
 
-def retention_markdown(points: Sequence[RetentionPoint]) -> str:
+def _random_cell(random: RandomReturns, source: str) -> str:
+    mean = random(source)
+    if mean is None:
+        why = random.failures.get(source, "not measured").replace("|", "/")
+        return f"not measured: {why}"
+    r = random.played.get(source)
+    return f"{mean:.4g}" if r is None else f"{r.mean:.4g} ± {r.std:.3g}"
+
+
+_CAPTION_FLOORS = {
+    "random": (
+        "above the environment's masked random return (the hidden-fraction table's last "
+        "column; `iamx report --retention-floor random`, the default, so that a run's "
+        "retention depends on its environment alone and not on which other runs are "
+        "reported), so 1.00 keeps the whole trained return, 0.00 is no better than masked "
+        "random play and below 0 worse than it (the unmasked policy takes invalid actions)"
+    ),
+    "worst": (
+        "above the domain's floor (0 where every run's returns are non-negative, else its "
+        "worst run's: `iamx report --retention-floor worst`, which depends on the runs "
+        "reported), so 1.00 keeps the whole trained return and 0.00 falls to the floor"
+    ),
+}
+
+
+def retention_markdown(
+    points: Sequence[RetentionPoint],
+    floor: str = RETENTION_FLOOR,
+    at_floor: Sequence[str] = (),
+) -> str:
     """The report's "MR retention per environment" table: per environment (its hidden fraction
-    and floor) and algorithm, the IQM of its runs' MR retention (`retention_points`, the marks
-    of ``mr_retention.png``) with a 95% bootstrap interval and the number of runs; "" without
-    any point."""
+    and floor) and algorithm, the IQM of its runs' MR retention above `floor`
+    (`measure_retention`, the marks of ``mr_retention.png``) with a 95% bootstrap interval and
+    the number of runs, and how many runs `at_floor` left out; "" without any point."""
     if not points:
         return ""
     from iamx.report.stats import BOOTSTRAP_REPS, iqm_ci
@@ -290,17 +462,26 @@ def retention_markdown(points: Sequence[RetentionPoint]) -> str:
             ci = iqm_ci([values])
             cells.append(f"{ci.point:.2f} [{ci.low:.2f}, {ci.high:.2f}] ({len(values)})")
         rows.append(
-            f"| {env} | {mine[0].hidden:.1%} | {mine[0].floor:g} | " + " | ".join(cells) + " |"
+            f"| {env} | {mine[0].hidden:.1%} | {mine[0].floor:.4g} | " + " | ".join(cells) + " |"
         )
+    if at_floor:
+        runs = "1 run" if len(at_floor) == 1 else f"{len(at_floor)} runs"
+        left = (
+            f"{runs} trained at or below the floor, with no share to keep, "
+            f"{'is' if len(at_floor) == 1 else 'are'} left out ("
+            + ", ".join(f"`{r}`" for r in at_floor)
+            + ")"
+        )
+    else:
+        left = "no run trained at or below its floor (such a run has no share to keep)"
     caption = (
         "**MR retention per environment**: each run's MR return (sampled, Table 2's X-MR row) "
-        "as a share of its trained return, both above the domain's floor (0 where every run's "
-        "returns are non-negative, else its worst run's), so 1.00 keeps the whole trained "
-        "return and 0.00 falls to the floor; the IQM over the runs of one algorithm on one "
+        "as a share of its trained return, (MR - floor) / (trained - floor), both "
+        f"{_CAPTION_FLOORS[check_floor(floor)]}; the IQM over the runs of one algorithm on one "
         "environment (fewer than 4 runs: the plain mean), with a 95% percentile bootstrap "
         f"interval ({BOOTSTRAP_REPS:,} resamples, fixed RNG seed) and the number of runs in "
-        "parentheses. These are the marks of `mr_retention.png`; a run trained at its floor "
-        "has no share to keep and is left out, and a variant without a mask has no MR row."
+        f"parentheses. These are the marks of `mr_retention.png`; {left}, and a variant "
+        "without a mask has no MR row."
     )
     header = ["environment", "hidden (joint)", "floor", *algos]
     table = [

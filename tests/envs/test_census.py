@@ -61,7 +61,8 @@ def test_masked_random_play_only_takes_valid_actions_and_is_seeded():
 
 
 def test_the_cli_prints_a_row_per_env(capsys):
-    assert main(["envs", "tests.envs.userenvs:InfoMaskEnv-v0", "4x4", "--steps", "40"]) == 0
+    argv = ["envs", "tests.envs.userenvs:InfoMaskEnv-v0", "4x4", "--steps", "40"]
+    assert main([*argv, "--episodes", "0"]) == 0  # the census alone: no return column
     out = capsys.readouterr().out.splitlines()
     assert out[2].startswith(
         "| tests.envs.userenvs:InfoMaskEnv-v0 | Discrete(5) | info | 3 | 40.0% |"
@@ -69,6 +70,15 @@ def test_the_cli_prints_a_row_per_env(capsys):
     assert out[3].startswith("| 4x4 | MultiDiscrete(") and "| microrts | 40 |" in out[3]
     assert len(out[3].split("|")[6].split(",")) == 8  # μRTS's 8 components, each its share
     assert "40 steps of masked random play (seed 0)" in out[-1]
+    assert out[0].endswith("| hidden per component |")
+    # with episodes: each env's masked random return, the floor of the report's MR retention
+    assert main([*argv, "--episodes", "4"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].endswith("| hidden per component | masked random return |")
+    # the pick game ends at its third hit or its eighth step: 0 to 3 points an episode
+    mean, std = (float(x) for x in out[2].split("|")[7].split("±"))
+    assert 0 < mean <= 3 and std >= 0 and out[3].count("|") == 8
+    assert "over 4 episodes (seed 0)" in out[-1]
 
 
 @pytest.mark.parametrize(

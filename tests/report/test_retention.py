@@ -1,14 +1,25 @@
 """mr_retention.png (iamx.report.retention): MR retention per run against the hidden fraction."""
 
+import gymnasium as gym
+import numpy as np
 import pytest
+from gymnasium import spaces
 
 import iamx.report.retention as retention
+from iamx.cli import main
+from iamx.envs.census import RANDOM_EPISODES, random_return
 from iamx.report import build_report, load_runs
-from iamx.report.retention import HiddenFractions, retention_points, write_retention
+from iamx.report.retention import (
+    HiddenFractions,
+    measure_retention,
+    retention_points,
+    write_retention,
+)
 from tests.report.conftest import TAXI_ENV, microrts_env, series_messages, write_run
 
 LEDUC_ENV = {**TAXI_ENV, "name": "leduc", "source": "leduc", "nvec": [4], "obs_shape": [36]}
 HIDDEN = {"4x4": 0.8, "leduc": 0.3}  # by construction, instead of a census
+RANDOM = {"4x4": 2.0, "leduc": -0.5}  # by construction, instead of masked random play
 
 
 def run(root, run_id, algo, env, trained, mr, seed=1):
@@ -43,8 +54,8 @@ def metrics(root):
     return [r.metrics for r in load_runs(root, on_warning=None).runs]
 
 
-def test_retention_is_the_share_kept_above_each_domains_floor(runs):
-    points = {p.run_id: p for p in retention_points(metrics(runs), HIDDEN.get)}
+def test_retention_is_the_share_kept_above_each_domains_worst_floor(runs):
+    points = {p.run_id: p for p in retention_points(metrics(runs), HIDDEN.get, floor="worst")}
     assert set(points) == {
         "on-piam__4x4__s1",
         "off-piam__4x4__s1",
@@ -68,8 +79,8 @@ def test_an_env_that_cannot_be_measured_gets_no_mark_and_is_measured_once(runs):
         return 0.8
 
     hidden = HiddenFractions(measure)
-    points = retention_points(metrics(runs), hidden)
-    retention_points(metrics(runs), hidden)
+    points = retention_points(metrics(runs), hidden, floor="worst")
+    retention_points(metrics(runs), hidden, floor="worst")
     assert {p.env for p in points} == {"4x4"} and sorted(calls) == ["4x4", "leduc"]
     assert "pip install" in hidden.failures["leduc"]
 
@@ -87,6 +98,7 @@ def test_the_report_draws_and_links_it(runs, tmp_path, monkeypatch):
     monkeypatch.setattr(
         retention, "_census_joint", lambda source: measured.append(source) or HIDDEN[source]
     )
+    monkeypatch.setattr(retention, "_random_return", RANDOM.__getitem__)
     out = tmp_path / "report" / "REPORT.md"
     md = build_report(runs, out, on_warning=None)
     png = out.parent / "mr_retention.png"
@@ -98,7 +110,7 @@ def test_the_retention_table_gives_each_envs_iqm_per_algorithm(runs):
     from iamx.report.retention import retention_markdown
     from tests.report.test_report_table import cells
 
-    text = retention_markdown(retention_points(metrics(runs), HIDDEN.get))
+    text = retention_markdown(retention_points(metrics(runs), HIDDEN.get, floor="worst"), "worst")
     table = cells("## R\n\n" + text, "R")
     # one run per cell: the IQM is its retention, the interval collapses onto it
     assert table["4x4", "80.0%"]["on-piam"] == "0.25 [0.25, 0.25] (1)"
@@ -116,9 +128,12 @@ def test_the_retention_table_gives_each_envs_iqm_per_algorithm(runs):
 
 def test_the_report_tables_the_hidden_fraction_and_the_retention(runs, tmp_path, monkeypatch):
     monkeypatch.setattr(retention, "_census_joint", HIDDEN.__getitem__)
+    monkeypatch.setattr(retention, "_random_return", RANDOM.__getitem__)
     md = build_report(runs, tmp_path / "report" / "REPORT.md", on_warning=None)
     hidden = md.split("## Hidden fraction per environment\n", 1)[1].split("\n## ", 1)[0]
-    assert "| 4x4 | – | – | 80.0% | – |" in hidden and "| leduc | – | – | 30.0% | – |" in hidden
+    # the last column: the masked random return, the default floor
+    assert "| 4x4 | – | – | 80.0% | – | 2 |" in hidden
+    assert "| leduc | – | – | 30.0% | – | -0.5 |" in hidden
     assert "## MR retention per environment" in md
     assert md.index("## MR retention per environment") < md.index("## Learning curves")
 
@@ -131,3 +146,123 @@ def test_envs_of_one_column_share_a_label():
 
     points = [at("10x10", 0.9995), at("iamx_Leduc", 0.27), at("4x4", 0.982), at("24x24", 1.0)]
     assert _labels(points) == [(0.27, ["Leduc"]), (0.982, ["4x4", "10x10", "24x24"])]
+
+
+class FixedReturnEnv(gym.Env):
+    """Masked random play returns exactly `LENGTH` here: actions 1 and 3 of 4 are the valid
+    ones (``info["action_mask"]``) and score 1, the invalid ones -10, and every episode ends
+    after `LENGTH` steps. Unmasked random play would average (1 - 10) / 2 a step."""
+
+    LENGTH = 5
+    action_space = spaces.Discrete(4)
+    observation_space = spaces.Box(0.0, 1.0, (2,), np.float32)
+    MASK = np.array([0, 1, 0, 1], np.int8)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), {"action_mask": self.MASK.copy()}
+
+    def step(self, action):
+        self.t += 1
+        reward = 1.0 if self.MASK[int(action)] else -10.0
+        return (
+            np.zeros(2, np.float32),
+            reward,
+            self.t >= self.LENGTH,
+            False,
+            {"action_mask": self.MASK.copy()},
+        )
+
+
+FIXED = "tests.report.test_retention:FixedReturnEnv"
+FIXED_ENV = {
+    **TAXI_ENV,
+    "name": "fixed",
+    "source": FIXED,
+    "nvec": [4],
+    "obs_shape": [2],
+    "max_episode_steps": None,
+}
+
+
+def test_masked_random_play_returns_what_the_env_gives_its_valid_actions():
+    r = random_return(FIXED, episodes=10, num_envs=4, seed=3)
+    assert (r.mean, r.std, r.episodes) == (5.0, 0.0, 10)
+    # 4 games play 3, 3, 2 and 2 episodes from reset: all stop after the third's 15 steps
+    assert r.steps == 4 * 3 * FixedReturnEnv.LENGTH
+    with pytest.raises(ValueError, match="random return: episodes must be >= 1, got 0"):
+        random_return(FIXED, episodes=0)
+
+
+@pytest.fixture
+def fixed_runs(tmp_path):
+    root = tmp_path / "fixed-results"
+    root.mkdir()
+    run(root, "on-piam__fixed__s1", "on-piam", FIXED_ENV, 15.0, 10.0)
+    run(root, "on-piam__fixed__s2", "on-piam", FIXED_ENV, 4.0, -40.0, seed=2)  # below random
+    run(root, "off-piam__fixed__s1", "off-piam", FIXED_ENV, 15.0, 15.0)
+    return root
+
+
+def test_the_default_floor_is_the_envs_masked_random_return(fixed_runs):
+    got = measure_retention(metrics(fixed_runs), {FIXED: 0.5}.get)
+    assert got.floor == "random" and got.at_floor == ("on-piam__fixed__s2",)
+    points = {p.run_id: p for p in got.points}
+    assert points["on-piam__fixed__s1"].retention == pytest.approx((10 - 5) / (15 - 5))
+    assert points["off-piam__fixed__s1"].retention == pytest.approx(1.0)
+    assert {p.floor for p in got.points} == {5.0}
+    # worst: the domain's lowest return, the left-out run's MR, so every run is kept
+    worst = measure_retention(metrics(fixed_runs), {FIXED: 0.5}.get, floor="worst")
+    assert worst.at_floor == () and {p.floor for p in worst.points} == {-40.0}
+    by_id = {p.run_id: p.retention for p in worst.points}
+    assert by_id["on-piam__fixed__s1"] == pytest.approx(50 / 55)
+    assert by_id["on-piam__fixed__s2"] == pytest.approx(0.0)
+    # an env whose floor cannot be measured gets no mark
+    assert measure_retention(metrics(fixed_runs), {FIXED: 0.5}.get, random={}.get).points == ()
+
+
+def _tables(md):
+    from tests.report.test_report_table import cells
+
+    return cells(md, "MR retention per environment"), md.split(
+        "## Hidden fraction per environment\n", 1
+    )[1].split("\n## ", 1)[0]
+
+
+def test_the_cli_switches_the_floor_and_says_which(fixed_runs, tmp_path, capsys):
+    out = tmp_path / "report" / "REPORT.md"
+    assert main(["report", str(fixed_runs), "--out", str(out)]) == 0
+    kept, hidden = _tables(out.read_text())
+    assert kept["fixed", "50.0%"]["floor"] == "5"
+    assert kept["fixed", "50.0%"]["on-piam"] == "0.50 [0.50, 0.50] (1)"
+    assert "| fixed | Discrete(4) | info | 50.0% | – | 5 ± 0 |" in hidden
+    assert "no better than masked random play" in out.read_text()
+    assert "1 run trained at or below the floor" in out.read_text()
+    assert main(["report", str(fixed_runs), "--out", str(out), "--retention-floor", "worst"]) == 0
+    kept, hidden = _tables(out.read_text())
+    assert kept["fixed", "50.0%"]["floor"] == "-40" and "random return" not in hidden
+    assert "--retention-floor worst" in out.read_text()
+    capsys.readouterr()
+    assert main(["envs", FIXED, "--episodes", "8", "--steps", "8"]) == 0
+    assert "| 50.0% | – | 5 ± 0 |" in capsys.readouterr().out  # the report's numbers
+
+
+def test_a_bad_floor_is_one_line_and_writes_nothing(fixed_runs, tmp_path, capsys):
+    out, plots = tmp_path / "r" / "REPORT.md", tmp_path / "plots"
+    argv = ["report", str(fixed_runs), "--out", str(out), "--plots", str(plots)]
+    assert main([*argv, "--retention-floor", "foo"]) == 2
+    err = capsys.readouterr().err
+    assert err == "iamx: --retention-floor: expected one of random, worst, got 'foo'\n"
+    assert not out.parent.exists() and not plots.exists()
+    with pytest.raises(ValueError, match="expected one of random, worst"):
+        build_report(fixed_runs, floor_check := tmp_path / "x.md", retention_floor="best")
+    assert not floor_check.exists()
+
+
+def test_the_help_names_both_floors(capsys):
+    with pytest.raises(SystemExit):
+        main(["report", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--retention-floor {random,worst}" in text
+    assert f"({RANDOM_EPISODES} episodes, seed 0" in text and "(default: random)" in text
