@@ -66,9 +66,9 @@ class Spy(Trainer):
         super().__init__(*a, **kw)
         self.steps = []
 
-    def _step_env(self, env, actions):
+    def _step_env(self, env, actions, **kw):
         mask = env.action_masks().copy()
-        obs, reward, done, info = super()._step_env(env, actions)
+        obs, reward, done, info = super()._step_env(env, actions, **kw)
         self.steps.append(
             {
                 "env": "mr" if env is self.mr_env else "train",
