@@ -416,7 +416,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         dry_run=args.dry_run,
         only=tuple(p for arg in args.only or () for p in arg.split(",") if p),
         status_every=args.status_every,
-        lockstep=args.lockstep,
+        # a number, or the word as given: SweepOptions.validate refuses what is neither
+        lockstep=int(args.lockstep) if args.lockstep.lstrip("-").isdigit() else args.lockstep,
     )
     return sweep_main(args.grid, options)
 
@@ -866,13 +867,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--lockstep",
-        type=int,
-        default=0,
-        metavar="N",
+        default="auto",
+        metavar="auto|0|N",
         help="train up to N runs of one environment with same-shaped networks (seeds and "
         "variants of a map) in one process, one batched policy forward for their rollouts; "
-        "each keeps its own RNG, log, checkpoints and folder (local only; default 0: off; on a "
-        "CPU it pays for `fast` grids of more runs than --jobs: docs/performance.md)",
+        "each keeps its own RNG, log, checkpoints and folder, but a run in a group parts from "
+        "the same run trained alone in its last bits (its first update agrees within float "
+        "tolerance). auto (the default): only where it was measured faster, on the CPU for μRTS "
+        "runs of a preset other than paper when more runs than --jobs are to train and no run "
+        "of the folder trained alone (N = runs / jobs, at most 8); never for paper or --executor "
+        "ray. 0: one process per run. The start line says what was chosen and why "
+        "(docs/sweeps.md)",
     )
     p.add_argument(
         "--only",

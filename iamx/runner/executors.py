@@ -45,6 +45,7 @@ __all__ = [
     "LocalExecutor",
     "RayExecutor",
     "TrainJob",
+    "attempts_alone",
     "available_cores",
     "child_env",
     "lockstep_command",
@@ -55,6 +56,8 @@ __all__ = [
 #: ``--executor`` choices.
 EXECUTORS = ("local", "ray")
 TRAIN_LOG = "train.log"
+#: How each sweep attempt's header in train.log begins.
+ATTEMPT_HEADER = "=== iamx sweep: attempt"
 TRAIN_MODULE = "iamx"  # python -m iamx: the `iamx` command, with this interpreter
 #: How long a stopping sweep waits for its runs to finish their update and checkpoint (one
 #: 24x24 update, MR evaluation included, took about 20 s on a busy 2-core laptop).
@@ -162,12 +165,25 @@ def _open_log(job: TrainJob, cmd: list[str], executor: str) -> Any:
     """train.log, appended to (earlier attempts stay readable), with a header per attempt."""
     log = open(job.run_dir / TRAIN_LOG, "ab")  # closed by the caller once the child has it
     header = (
-        f"\n=== iamx sweep: attempt {job.attempt} of {job.run_id} on {socket.gethostname()} "
+        f"\n{ATTEMPT_HEADER} {job.attempt} of {job.run_id} on {socket.gethostname()} "
         f"({executor}), {time.strftime('%Y-%m-%d %H:%M:%S')}\n=== {cmd!r}\n"
     )
     log.write(header.encode())
     log.flush()
     return log
+
+
+def attempts_alone(run_dir: Path) -> list[bool]:
+    """For each sweep attempt in a run's train.log, in order: whether it trained the run in a
+    process of its own (False: in a lockstep group). Empty without a train.log."""
+    try:
+        text = (run_dir / TRAIN_LOG).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return []
+    # the header names the executor in parentheses: "(local), ..." or "(local, lockstep), ..."
+    return [
+        ", lockstep), " not in line for line in text.splitlines() if line.startswith(ATTEMPT_HEADER)
+    ]
 
 
 def log_tail(run_dir: Path, lines: int = 15) -> str:
@@ -177,7 +193,7 @@ def log_tail(run_dir: Path, lines: int = 15) -> str:
     except OSError:
         return ""
     text = data.decode("utf-8", errors="replace")
-    text = text.rsplit("\n=== iamx sweep: attempt", 1)[-1]
+    text = text.rsplit("\n" + ATTEMPT_HEADER, 1)[-1]
     body = [ln for ln in text.splitlines()[1:] if not ln.startswith("=== ")]
     return "\n".join(body[-lines:]).strip()
 

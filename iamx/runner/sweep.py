@@ -49,7 +49,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -65,6 +65,7 @@ from iamx.learn.final_eval import (
     missing_final_evals,
     recorded_final_evals,
 )
+from iamx.learn.spaces import parse_hw
 from iamx.runner.executors import (
     EXECUTORS,
     Executor,
@@ -73,6 +74,8 @@ from iamx.runner.executors import (
     LocalExecutor,
     RayExecutor,
     TrainJob,
+    attempts_alone,
+    available_cores,
     log_tail,
 )
 from iamx.runner.grid import Grid, GridError, RunSpec, load_grid
@@ -109,6 +112,8 @@ def _finished(run_dir: Path) -> bool:
 
 
 _POLL_S = 0.5
+#: SweepOptions.lockstep's default: group runs where it was measured faster (choose_lockstep)
+LOCKSTEP_AUTO = "auto"
 
 
 class SweepError(RuntimeError):
@@ -164,11 +169,11 @@ class SweepOptions:
     """Progress bar and per-run lines; None: when stderr is a terminal."""
     status_every: float = 600.0
     """Seconds between plain-text status lines when the display is not live (0: none)."""
-    lockstep: int = 0
+    lockstep: int | str = LOCKSTEP_AUTO
     """Up to this many runs of one environment with same-shaped networks train in one process,
     their rollouts' policy forwards batched (iamx.runner.lockstep; local only); 0 or 1: each run
-    in its own process. Off by default; on a CPU it paid for `fast` grids of more runs than
-    `jobs`, at `paper` only by the start-ups it saves (docs/performance.md)."""
+    in its own process; "auto" (the default): where it was measured to be faster, as
+    :func:`choose_lockstep` decides."""
 
     def validate(self) -> None:
         if self.executor not in EXECUTORS:
@@ -183,11 +188,14 @@ class SweepOptions:
             raise SweepError(f"--status-every must be >= 0 seconds, got {self.status_every}")
         if self.threads is not None and self.threads < 1:
             raise SweepError(f"--threads must be >= 1, got {self.threads}")
-        if self.lockstep < 0:
+        if self.lockstep != LOCKSTEP_AUTO and not (
+            type(self.lockstep) is int and self.lockstep >= 0
+        ):
             raise SweepError(
-                f"--lockstep must be >= 0 runs per process (0: off), got {self.lockstep}"
+                f"--lockstep {self.lockstep}: expected auto (the default: where it was measured "
+                "faster), 0 (off: one process per run) or N >= 1 (up to N runs per process)"
             )
-        if self.lockstep > 1 and self.executor != "local":
+        if self.lockstep != LOCKSTEP_AUTO and self.lockstep > 1 and self.executor != "local":
             raise SweepError("--lockstep only applies to --executor local")
         if self.threads is not None and self.executor == "ray":
             raise SweepError("--threads only applies to --executor local (ray: --cpus-per-run)")
@@ -249,6 +257,130 @@ def _scope(selected: int, total: int, only: tuple[str, ...]) -> str:
     if not only:
         return f"{total} runs"
     return f"{selected} of {total} runs (--only {','.join(only)})"
+
+
+# ---- lockstep's default ----------------------------------------------------------------------
+
+#: The most runs `--lockstep auto` puts in one process: the widest stack measured (8 stacked
+#: networks: 1.50x one forward each, docs/performance.md); more would only make each run's
+#: checkpoints and end wait for the whole group.
+AUTO_LOCKSTEP_MAX = 8
+#: Games a rollout step plays, at least, for a run to join an auto group: `fast`'s 16 fill the
+#: stacked forward (1.30x less CPU per update); `paper`'s one game did not (0.95x).
+AUTO_LOCKSTEP_MIN_GAMES = 16
+
+
+@dataclass(frozen=True)
+class LockstepChoice:
+    """How a sweep groups its runs into processes, and why (its start line says both)."""
+
+    size: int
+    """Runs per process at most; 1: each run in its own process."""
+    why: str
+    runs: frozenset[str] | None = None
+    """The runs that may join a group (None: any that iamx.runner.lockstep.group_key allows)."""
+
+    def line(self) -> str:
+        if self.size > 1:
+            return f"lockstep groups of up to {self.size} ({self.why})"
+        return f"lockstep off ({self.why})"
+
+
+def _auto_refusal(cfg: TrainConfig) -> str | None:
+    """Why `--lockstep auto` leaves this run in a process of its own (None: it may join a
+    group): it groups only what docs/performance.md measured faster."""
+    from iamx.runner.lockstep import group_key
+
+    if group_key(cfg) is None:
+        return "value-based and shared-trunk runs train one per process"
+    if cfg.preset == "paper":
+        # one game a step: a group's update cost 1.05x the runs' alone, only the start-ups
+        # were saved, and the study's protocol is timed and compared one run per process
+        return "preset paper: at one game a step a group was not faster"
+    if cfg.num_envs < AUTO_LOCKSTEP_MIN_GAMES:
+        return f"{cfg.num_envs} games a step: it paid at {AUTO_LOCKSTEP_MIN_GAMES}"
+    if cfg.device != "cpu":
+        return f"device {cfg.device}: not measured there"
+    try:
+        parse_hw(cfg.map)
+    except ValueError:  # another domain's networks stack through vmap: not measured
+        return f"{cfg.map}: measured on the μRTS maps only"
+    return None
+
+
+def choose_lockstep(
+    requested: int | str,
+    configs: Mapping[str, TrainConfig],
+    *,
+    jobs: int,
+    executor: str = "local",
+    trained_alone: int = 0,
+) -> LockstepChoice:
+    """How many runs share a process: `requested` (--lockstep) when it is a number, else the
+    automatic rule, the one place it is stated.
+
+    `configs`: the runs this sweep trains (run id -> config), `jobs` the processes at once,
+    `trained_alone` how many of the results folder's runs already trained one per process.
+
+    The rule, from docs/performance.md ("Runs side by side", this project's 2-core CPU): a
+    lockstep process saves the start-up of each run but its first (~7 s of CPU) and, at `fast`'s
+    16 games a step, 1.30x of the CPU of each update. With `--jobs 2` on a busy machine
+    (2026-12-24), this rule made a 4-run 10x10 `fast` grid 1.4x faster than one process per run
+    (43.3 against 60.1 s, groups of 2) and an 8-run 4x4 one 1.6x (39.8 against 64.3 s, groups of
+    4). At `paper` (one game a step) an update cost 1.05x, so `paper` grids stay one run per
+    process, as the study trained.
+    So: the local executor, runs that `_auto_refusal` admits, more of them than `jobs` (up to
+    `jobs` runs alone already keep the cores busy), at least two of one group key, and no run
+    of the folder trained alone (a grid does not mix the two: a run in a group parts from the
+    same run alone in its last bits); then N = ceil(runs / jobs), at most AUTO_LOCKSTEP_MAX, so
+    the groups fill the `jobs` slots. Ray runs each run as its own task: off.
+    """
+    if requested != LOCKSTEP_AUTO:
+        n = int(requested)
+        return LockstepChoice(max(n, 1), f"--lockstep {n}")
+    if executor != "local":
+        return LockstepChoice(1, f"auto: the {executor} executor runs each run as its own task")
+    if not configs:
+        return LockstepChoice(1, "auto: no run to train")
+    refusals = {rid: _auto_refusal(cfg) for rid, cfg in configs.items()}
+    fit = [rid for rid, why in refusals.items() if why is None]
+    if not fit:
+        return LockstepChoice(1, f"auto: {next(iter(refusals.values()))}")
+    if trained_alone:
+        return LockstepChoice(
+            1,
+            f"auto: {trained_alone} run(s) here trained one per process, so the rest do too and "
+            "the grid does not mix the two; --lockstep N groups them anyway",
+        )
+    if len(fit) <= jobs:
+        return LockstepChoice(
+            1, f"auto: {len(fit)} run(s) to train, no more than {jobs} at once: one process each"
+        )
+    from iamx.runner.lockstep import group_key
+
+    keys = [group_key(configs[rid]) for rid in fit]
+    if len(set(keys)) == len(keys):
+        return LockstepChoice(1, "auto: no two runs share an environment and network shapes")
+    size = min(AUTO_LOCKSTEP_MAX, -(-len(fit) // jobs))
+    return LockstepChoice(
+        size,
+        f"auto: {len(fit)} {configs[fit[0]].preset} runs to train on the CPU, more than {jobs} "
+        "at once: measured faster there, docs/performance.md; --lockstep 0: one process each",
+        frozenset(fit),
+    )
+
+
+def count_trained_alone(results: Path, run_ids: Sequence[str]) -> int:
+    """How many of these runs have trained (a checkpoint, or finished) in a process of their own
+    at some attempt: an attempt in train.log that was not a lockstep group's, or no attempt at
+    all (trained by ``iamx train``, or copied here)."""
+    count = 0
+    for rid in run_ids:
+        run_dir = results / rid
+        if _finished(run_dir) or (run_dir / LATEST_CHECKPOINT).exists():
+            alone = attempts_alone(run_dir)
+            count += not alone or any(alone)
+    return count
 
 
 # ---- configs on disk -------------------------------------------------------------------------
@@ -473,11 +605,22 @@ def _execute(
     counts = manifest.counts(by_id)
     to_train = sum(manifest.get(rid).state != RunState.DONE for rid in queue)
     evals = f", {len(queue) - to_train} to evaluate" if len(queue) > to_train else ""
+    lockstep = choose_lockstep(
+        options.lockstep,
+        {
+            rid: _saved_config(results / rid) or by_id[rid].config
+            for rid in queue
+            if manifest.get(rid).state != RunState.DONE
+        },
+        jobs=executor.capacity(),
+        executor=executor.name,
+        trained_alone=count_trained_alone(results, [spec.run_id for spec in grid.runs()]),
+    )
     print(
         f"sweep {grid.name}: {scope}, {counts[RunState.DONE]} done, "
         f"{to_train} to run{evals} -> {results}\n  executor: {executor.describe()}"
         + (", channels-last layout for new runs" if options.channels_last else "")
-        + (f", lockstep groups of up to {options.lockstep}" if options.lockstep > 1 else ""),
+        + f"\n  {lockstep.line()}",
         file=stream,
         flush=True,
     )
@@ -498,7 +641,7 @@ def _execute(
         while queue or executor.in_flight():
             while queue and executor.in_flight() < executor.capacity():
                 jobs = []
-                for rid in _next_group(queue, results, options.lockstep):
+                for rid in _next_group(queue, results, lockstep.size, lockstep.runs):
                     record = manifest.set(
                         rid,
                         state=RunState.RUNNING,
@@ -578,22 +721,32 @@ def _execute(
     )
 
 
-def _next_group(queue: deque[str], results: Path, size: int) -> list[str]:
+def _saved_config(run_dir: Path) -> TrainConfig | None:
+    """The config.json this sweep wrote for a run (None: missing or unreadable)."""
+    saved = _read_json(run_dir / CONFIG)
+    try:
+        return TrainConfig.from_dict(saved) if saved else None
+    except (TypeError, ValueError):  # unreadable: the run's own process says why
+        return None
+
+
+def _next_group(
+    queue: deque[str], results: Path, size: int, allowed: frozenset[str] | None = None
+) -> list[str]:
     """The next runs to start in one process: the queue's first, and with `size` > 1 (--lockstep)
     up to size - 1 more of the queue that can share its group (iamx.runner.lockstep.group_key:
-    one environment, same-shaped networks, the same torch threads), taken out of the queue in
-    its order."""
+    one environment, same-shaped networks, the same torch threads) and are `allowed` (None:
+    any), taken out of the queue in its order."""
     first = queue.popleft()
-    if size <= 1:
+    if size <= 1 or (allowed is not None and first not in allowed):
         return [first]
     from iamx.runner.lockstep import group_key
 
     def key(rid: str) -> Any:
-        saved = _read_json(results / rid / CONFIG)
-        try:
-            return group_key(TrainConfig.from_dict(saved)) if saved else None
-        except (TypeError, ValueError):  # unreadable: it trains alone, and says why
+        if allowed is not None and rid not in allowed:
             return None
+        cfg = _saved_config(results / rid)
+        return group_key(cfg) if cfg else None
 
     own = key(first)
     if own is None:
@@ -698,6 +851,7 @@ def _dry_run(
     width = max(len(s.run_id) for s in runs)
     print(f"{'run':<{width}}  {'state':<12} {'steps':>21}  attempts", file=out)
     tally: dict[str, int] = {}
+    to_train: dict[str, TrainConfig] = {}
     for spec in runs:
         run_dir = results / spec.run_id
         record = manifest.get(spec.run_id) if manifest else None
@@ -713,6 +867,8 @@ def _dry_run(
             if state == "running" and not holder:
                 state = "interrupted"
         tally[state] = tally.get(state, 0) + 1
+        if state not in ("done", "to evaluate"):
+            to_train[spec.run_id] = _saved_config(run_dir) or spec.config
         attempts = record.attempts if record else 0
         print(
             f"{spec.run_id:<{width}}  {state:<12} {f'{step:,}/{total:,}':>21}  {attempts}",
@@ -721,6 +877,14 @@ def _dry_run(
         if state == "failed" and record and record.error:
             print(f"{'':<{width}}    {record.error.splitlines()[0]}", file=out)
     print(", ".join(f"{n} {s}" for s, n in tally.items()), file=out)
+    lockstep = choose_lockstep(
+        options.lockstep,
+        to_train,
+        jobs=options.jobs or available_cores(),
+        executor=options.executor,
+        trained_alone=count_trained_alone(results, [spec.run_id for spec in grid.runs()]),
+    )
+    print(lockstep.line(), file=out)
     changed = _changed_runs(grid, runs, results) if results.exists() else {}
     if changed:
         verb = "would discard and retrain" if options.force else "would refuse (without --force)"
