@@ -327,8 +327,9 @@ def choose_lockstep(
     16 games a step, 1.30x of the CPU of each update. With `--jobs 2` on a busy machine
     (2026-12-24), this rule made a 4-run 10x10 `fast` grid 1.4x faster than one process per run
     (43.3 against 60.1 s, groups of 2) and an 8-run 4x4 one 1.6x (39.8 against 64.3 s, groups of
-    4). At `paper` (one game a step) an update cost 1.05x, so `paper` grids stay one run per
-    process, as the study trained.
+    4), and the README's smoke grid (6 runs of 74 updates, groups of 3) 1.04x: longer runs
+    amortise the start-ups, and only the rollout's forward is shared. At `paper` (one game a step)
+    an update cost 1.05x, so `paper` grids stay one run per process, as the study trained.
     So: the local executor, runs that `_auto_refusal` admits, more of them than `jobs` (up to
     `jobs` runs alone already keep the cores busy), at least two of one group key, and no run
     of the folder trained alone (a grid does not mix the two: a run in a group parts from the
