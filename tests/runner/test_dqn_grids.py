@@ -47,6 +47,6 @@ def test_a_cross_domain_value_based_grid_mirrors_its_ppo_twin(ppo):
 def test_dqn_10x10_is_dqn_4x4_on_the_larger_map():
     small = {r.run_id: r.config for r in load_grid(EXPERIMENTS / "dqn-4x4.toml").runs()}
     large = {r.run_id: r.config for r in load_grid(EXPERIMENTS / "dqn-10x10.toml").runs()}
-    assert len(large) == len(small) == 24
+    assert len(large) == len(small) == len(VALUE_BASED) * 4
     for rid, cfg in small.items():
         assert large[rid.replace("__4x4__", "__10x10__")] == cfg.replace(map="10x10")
