@@ -731,8 +731,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("train", _cmd_train, "train one run (resumes from its checkpoint if there is one)")
     p.add_argument(
         "--algo",
-        help="on-piam, off-piam, co-iam, penalty-R (e.g. penalty-0.01) or none (no default: "
-        "required unless --config sets it)",
+        help="on-piam, off-piam, co-iam, penalty-R (e.g. penalty-0.01), none; the value-based "
+        "dqn-mask, dqn-mask-select, dqn-mask-floor, dqn-mask-elim, dqn-penalty-R, dqn-none; or "
+        "the reference sb3-maskable-ppo (docs/algorithms.md) (no default: required unless "
+        "--config sets it)",
     )
     p.add_argument(
         "--env",
