@@ -51,7 +51,8 @@ DQN_PREFIX = "dqn-"
 VALUE_BASED_NOTE = (
     " A value-based variant (dqn-...) has no action distribution: greedy plays the argmax of its "
     "Q-values over all actions, and sampled plays ε-greedy over all actions at the run's final ε "
-    "(dqn_eps_end), in the MR episodes during training and in `/eval`."
+    "(dqn_eps_end), in the MR episodes during training and in `/eval`; dqn-mask-elim plays both "
+    "over the actions its elimination network predicts valid instead of all actions."
 )
 """What greedy and sampled mean for a value-based run, added wherever such a run is shown."""
 
