@@ -4,8 +4,9 @@
 #   experiments/benchmark.sh            # from the repository root (or anywhere: it cd's there)
 #
 # It runs `iamx report` over every domain's results folder that holds a run: the four μRTS maps
-# with their reruns, Taxi, Connect Four, the bench-* grids (Leduc hold'em, JobShop, Knapsack,
-# chess) and the value-based ones (bench-*-dqn, connect-four-dqn, dqn-*), with
+# with their reruns and 4x4's sb3-maskable-ppo row (sb3-4x4), Taxi, Connect Four, the bench-*
+# grids (Leduc hold'em, JobShop, Knapsack, chess) and the value-based ones (bench-*-dqn,
+# connect-four-dqn, dqn-*), with
 #   --normalize threshold   an IQM over domains, each return divided by its solve threshold
 #   --finished-only         a run still training is left out and listed as pending, so a grid
 #                           that is partly done shows its finished seeds only
@@ -24,7 +25,7 @@ NOTES=results/BENCHMARK-notes.md
 
 # In the report's order: the study's domain first, then the others, then value-based grids.
 candidates=(
-  results/paper-4x4 results/paper-4x4-rerun
+  results/paper-4x4 results/paper-4x4-rerun results/sb3-4x4
   results/paper-10x10 results/paper-10x10-rerun
   results/paper-16x16 results/paper-24x24
   results/taxi results/connect-four
