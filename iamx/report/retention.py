@@ -30,6 +30,13 @@ The floor normalises returns per domain (`iamx report --retention-floor`, `FLOOR
 
 A run whose trained return is at or below its floor has no share to keep and is left out (the
 table says how many), and so are the runs of an environment whose floor could not be measured.
+Above the ``random`` floor, "at" is within one standard error of it: the trained return is a
+mean of the last `LAST_N` episodes, and one within the standard error of such a mean of masked
+random play (its std / sqrt(10): 12.5 on Taxi, 0.6 chips on Leduc) cannot be told from random
+play, while its ratio would be a small noise in the denominator (a Taxi run 0.15 above the
+floor read -11920). Retention is unbounded below (an unmasked policy that takes invalid actions
+falls far under random play: Taxi's -10 an illegal move); the figure draws the marks beyond
+its y range at the range's edge (`Y_RANGE`), the table gives their values.
 
 Retention near 1 at every hidden fraction says masking's benefit carries over; a fall with the
 hidden fraction says the unmasked policy loses more as the mask hides more.
@@ -38,6 +45,7 @@ hidden fraction says the unmasked policy loses more as the mask hides more.
 from __future__ import annotations
 
 import functools
+import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -49,7 +57,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from iamx.envs.census import CENSUS_STEPS, RANDOM_EPISODES, Census, RandomReturn
-from iamx.report.metrics import RunMetrics
+from iamx.report.metrics import LAST_N, RunMetrics
 
 __all__ = [
     "CENSUS_STEPS_REPORT",
@@ -57,6 +65,7 @@ __all__ = [
     "MR_RETENTION_PNG",
     "RANDOM_EPISODES",
     "RETENTION_FLOOR",
+    "Y_RANGE",
     "HiddenFractions",
     "RandomReturns",
     "Retention",
@@ -188,8 +197,8 @@ class Retention:
     """Which floor (`FLOORS`) the retention is measured above."""
     points: tuple[RetentionPoint, ...]
     at_floor: tuple[str, ...] = ()
-    """Run ids with an MR result whose trained return is at or below their floor: no share to
-    keep, so no mark."""
+    """Run ids with an MR result whose trained return is at or below their floor (for
+    ``random``: within one standard error of it, `_band`): no share to keep, so no mark."""
 
 
 def _worst(runs: Sequence[RunMetrics]) -> float:
@@ -197,6 +206,14 @@ def _worst(runs: Sequence[RunMetrics]) -> float:
     values = [m.train.r_episode for m in runs] + [m.mr.r_episode for m in runs]
     values = [float(v) for v in values if v is not None]
     return min(0.0, *values) if values else 0.0
+
+
+def _band(random: Callable[[str], float | None] | None, source: str) -> float:
+    """How far above the ``random`` floor a trained return must be to be told from it: the
+    standard error of a mean of `LAST_N` masked random episodes (the trained return is such a
+    mean), where `random` measured the spread; else 0."""
+    played = getattr(random, "played", {}).get(source)
+    return 0.0 if played is None else played.std / math.sqrt(LAST_N)
 
 
 def measure_retention(
@@ -227,10 +244,11 @@ def measure_retention(
         base = _worst(runs) if random is None or floor == "worst" else random(source)
         if base is None:
             continue
+        band = _band(random, source) if floor == "random" else 0.0
         for m in sorted(runs, key=lambda r: (r.algo, r.seed)):
             span = float(m.train.r_episode) - base
-            if span <= 0:
-                at_floor.append(m.run_id)  # trained at or below the floor: nothing to keep
+            if span <= band:
+                at_floor.append(m.run_id)  # trained at (or below) the floor: nothing to keep
                 continue
             share = (float(m.mr.r_episode) - base) / span
             points.append(RetentionPoint(m.run_id, env, m.algo, fraction, share, base))
@@ -247,6 +265,10 @@ def retention_points(
     """The marks of `measure_retention`, alone."""
     return list(measure_retention(metrics, hidden, floor=floor, random=random).points)
 
+
+Y_RANGE = (-1.0, 2.0)
+"""The figure's retention axis: 0 (the floor) to 1 (all kept) with room either side; a mark
+beyond it is drawn at its edge (an unmasked policy far below random play reads -9 on Taxi)."""
 
 _FLOOR_WORDS = {
     "random": "returns above each domain's masked random play (0: no better than it)",
@@ -268,10 +290,17 @@ def retention_figure(
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     rng = np.random.default_rng(0)  # a fixed jitter: the marks of one env stay apart
+    low, high = Y_RANGE
     for algo in algos:
         mine = [p for p in points if p.algo == algo]
         x = np.array([p.hidden for p in mine]) + rng.uniform(-0.006, 0.006, len(mine))
-        ax.scatter(x, [p.retention for p in mine], s=22, color=_color(algo, algos), alpha=0.85)
+        y = np.array([p.retention for p in mine])
+        inside = (y >= low) & (y <= high)
+        color = _color(algo, algos)
+        ax.scatter(x[inside], y[inside], s=22, color=color, alpha=0.85)
+        # beyond the range: at its edge, pointing the way the value lies
+        ax.scatter(x[y < low], np.full((y < low).sum(), low), s=30, marker="v", color=color)
+        ax.scatter(x[y > high], np.full((y > high).sum(), high), s=30, marker="^", color=color)
     for x, names in _labels(points):
         # the envs of one column of marks named once at its top (μRTS's maps all sit near 1)
         ax.annotate(
@@ -289,6 +318,17 @@ def retention_figure(
     ax.axhline(1.0, color="grey", linewidth=0.8, linestyle="--")
     ax.axhline(0.0, color="grey", linewidth=0.8)
     ax.set_xlim(0.0, 1.02)
+    ax.set_ylim(low - 0.05, high + 0.05)
+    beyond = sum(not low <= p.retention <= high for p in points)
+    if beyond:
+        ax.annotate(
+            f"{beyond} mark{'s' if beyond > 1 else ''} beyond {low:g} to {high:g}, drawn at the "
+            "edge (▼ below, ▲ above): their values are in the retention table",
+            (0.01, 0.01),
+            xycoords="axes fraction",
+            fontsize="x-small",
+            color="dimgrey",
+        )
     ax.set_xlabel("hidden fraction: mean share of the action space the mask forbids")
     ax.set_ylabel("MR retention: (MR - floor) / (trained - floor)")
     fig.suptitle(
@@ -424,7 +464,9 @@ _CAPTION_FLOORS = {
         "column; `iamx report --retention-floor random`, the default, so that a run's "
         "retention depends on its environment alone and not on which other runs are "
         "reported), so 1.00 keeps the whole trained return, 0.00 is no better than masked "
-        "random play and below 0 worse than it (the unmasked policy takes invalid actions)"
+        "random play and below 0 worse than it (the unmasked policy takes invalid actions); "
+        f"a trained return within one standard error of a {LAST_N}-episode mean of that play "
+        "(the trained return's own count) counts as at the floor"
     ),
     "worst": (
         "above the domain's floor (0 where every run's returns are non-negative, else its "

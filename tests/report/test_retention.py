@@ -266,3 +266,41 @@ def test_the_help_names_both_floors(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "--retention-floor {random,worst}" in text
     assert f"({RANDOM_EPISODES} episodes, seed 0" in text and "(default: random)" in text
+
+
+def test_a_trained_return_within_random_plays_standard_error_is_at_the_floor(fixed_runs):
+    from iamx.envs.census import RandomReturn
+    from iamx.report.retention import RandomReturns
+
+    # std 20 over 10 episodes: a band of 20 / sqrt(10) = 6.3 above the floor of 5
+    played = RandomReturn(FIXED, episodes=1000, steps=5000, seed=0, mean=5.0, std=20.0)
+    got = measure_retention(
+        metrics(fixed_runs), {FIXED: 0.5}.get, random=RandomReturns(lambda source: played)
+    )
+    # trained 15 clears 5 + 6.3; trained 4 does not
+    assert got.at_floor == ("on-piam__fixed__s2",)
+    run(fixed_runs, "co-iam__fixed__s1", "co-iam", FIXED_ENV, 11.0, 0.0)  # 6 above: inside
+    got = measure_retention(
+        metrics(fixed_runs), {FIXED: 0.5}.get, random=RandomReturns(lambda source: played)
+    )
+    assert set(got.at_floor) == {"on-piam__fixed__s2", "co-iam__fixed__s1"}
+    # a bare number has no spread to measure: only at or below it is at the floor
+    bare = measure_retention(metrics(fixed_runs), {FIXED: 0.5}.get, random={FIXED: 5.0}.get)
+    assert bare.at_floor == ("on-piam__fixed__s2",)
+
+
+def test_marks_beyond_the_axis_are_drawn_at_its_edge_and_counted():
+    from iamx.report.retention import Y_RANGE, RetentionPoint, retention_figure
+
+    points = [
+        RetentionPoint("on-piam__taxi__s1", "Taxi-v4", "on-piam", 0.5, -9.0),
+        RetentionPoint("off-piam__taxi__s1", "Taxi-v4", "off-piam", 0.5, 0.99),
+    ]
+    ax = retention_figure(points).axes[0]
+    low, high = ax.get_ylim()
+    assert low < Y_RANGE[0] < 0 < 1 < Y_RANGE[1] < high  # the -9 does not stretch the axis
+    drawn = np.concatenate([c.get_offsets()[:, 1] for c in ax.collections if len(c.get_offsets())])
+    assert sorted(drawn) == [Y_RANGE[0], 0.99]
+    assert any(t.get_text().startswith("1 mark beyond -1 to 2") for t in ax.texts)
+    ax = retention_figure(points[1:]).axes[0]
+    assert not any("beyond" in t.get_text() for t in ax.texts)
