@@ -33,8 +33,8 @@ table says how many), and so are the runs of an environment whose floor could no
 Above the ``random`` floor, "at" is within one standard error of it: the trained return is a
 mean of the last `LAST_N` episodes, and one within the standard error of such a mean of masked
 random play (its std / sqrt(10): 12.5 on Taxi, 0.6 chips on Leduc) cannot be told from random
-play, while its ratio would be a small noise in the denominator (a Taxi run 0.15 above the
-floor read -11920). Retention is unbounded below (an unmasked policy that takes invalid actions
+play, and its ratio would divide by that noise (a Taxi run 0.15 above the floor read
+-11920). Retention is unbounded below (an unmasked policy that takes invalid actions
 falls far under random play: Taxi's -10 an illegal move); the figure draws the marks beyond
 its y range at the range's edge (`Y_RANGE`), the table gives their values.
 
