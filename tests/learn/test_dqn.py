@@ -259,7 +259,7 @@ def test_value_based_config_is_checked():
 
 def test_validity_loss_learns_the_mask_and_counts_an_empty_row_valid():
     layout = PaddedLayout(NVEC)
-    mask = torch.tensor([[True, False, True, False, False]])  # component 1: no valid action
+    mask = padded_valid(layout, torch.tensor([[True, False, True, False, False]]))  # 1: none valid
     right = torch.tensor([[9.0, -9.0, 9.0, 9.0, 9.0]])  # the empty row read as all-valid
     wrong = -right
     loss_right, err_right = validity_loss(layout, right, mask)

@@ -168,13 +168,14 @@ def floor_loss(q: Tensor, valid: Tensor, real: Tensor, margin: float) -> Tensor:
     return per_row[rows].mean()
 
 
-def validity_loss(layout: PaddedLayout, logits: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+def validity_loss(layout: PaddedLayout, logits: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     """dqn-mask-elim's term: the binary cross-entropy of the validity head's logits (B,
-    sum(nvec)) against the stored masks (B, sum(nvec)), a row with no valid action counted
-    all-valid as everywhere else, averaged over the real entries; and the share of those
-    entries the head gets wrong (logit > 0 for valid), for the log."""
+    sum(nvec)) against the stored masks, padded (`padded_valid`, as the step already has them),
+    a row with no valid action counted all-valid as everywhere else, averaged over the real
+    entries; and the share of those entries the head gets wrong (logit > 0 for valid), for the
+    log."""
     real = layout.real.unsqueeze(0).expand(logits.shape[0], -1, -1)
-    target = effective_valid(layout, padded_valid(layout, mask), logits.shape[0])
+    target = effective_valid(layout, valid, logits.shape[0])
     z = layout.gather(logits, 0.0)[real]
     t = target[real]
     loss = F.binary_cross_entropy_with_logits(z, t.to(z.dtype))

@@ -105,6 +105,7 @@ class DQNTrainer(Trainer):
         cfg, desc = self.cfg, self.desc
         self.model: BranchingQNet = self._qnet().to(self.device)
         self.target = copy.deepcopy(self.model)
+        self.target.validity = None  # no target reads the mask's network: not kept, not copied
         self.target.requires_grad_(False)
         if cfg.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -311,9 +312,7 @@ class DQNTrainer(Trainer):
         vl = ve = None
         if variant.learns_mask:
             # a network of its own: this loss reaches nothing of the Q-network's
-            vl, ve = validity_loss(
-                layout, self.model.validity_logits(obs), torch.as_tensor(b["mask"], device=dev)
-            )
+            vl, ve = validity_loss(layout, self.model.validity_logits(obs), valid)
             loss = loss + vl
         for opt in self.optimizers.values():
             opt.zero_grad(set_to_none=True)
@@ -362,7 +361,7 @@ class DQNTrainer(Trainer):
         """Hard copy (dqn_tau 1) or Polyak averaging θ' <- τθ + (1 - τ)θ'."""
         tau = self.cfg.dqn_tau
         with torch.no_grad():
-            for p_t, p in zip(self.target.parameters(), self.model.parameters(), strict=True):
+            for p_t, p in zip(self.target.parameters(), self.model.q_parameters(), strict=True):
                 if tau >= 1.0:
                     p_t.copy_(p)
                 else:
