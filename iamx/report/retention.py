@@ -50,6 +50,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -99,15 +100,17 @@ def check_floor(floor: str) -> str:
 class _PerEnv:
     """A number measured once per env source; one that cannot be measured (its extra is not
     installed here, an unknown id: a ValueError or ImportError) is None, its reason kept in
-    `failures`."""
+    `failures`. A measure may return the number or the whole result (of type `_kind`), whose
+    field `_number` is the number; whole results are kept in `full`, for the report's table."""
+
+    _kind: type
+    _number: str
 
     def __init__(self, measure: Callable[[str], object]) -> None:
         self._measure = measure
         self._cache: dict[str, float | None] = {}
         self.failures: dict[str, str] = {}
-
-    def _value(self, source: str, measured: object) -> float:
-        return float(measured)  # type: ignore[arg-type]
+        self.full: dict[str, Any] = {}
 
     def __call__(self, source: str) -> float | None:
         if source not in self._cache:
@@ -117,7 +120,10 @@ class _PerEnv:
                 self._cache[source] = None
                 self.failures[source] = str(e)
             else:
-                self._cache[source] = self._value(source, measured)
+                if isinstance(measured, self._kind):
+                    self.full[source] = measured
+                    measured = getattr(measured, self._number)
+                self._cache[source] = float(measured)  # type: ignore[arg-type]
         return self._cache[source]
 
 
@@ -130,15 +136,11 @@ class HiddenFractions(_PerEnv):
     `censuses` keeps each full census measured, for the report's table (`hidden_markdown`).
     """
 
+    _kind, _number = Census, "joint"
+
     def __init__(self, measure: Callable[[str], Census | float] | None = None) -> None:
         super().__init__(measure or _census_joint)
-        self.censuses: dict[str, Census] = {}
-
-    def _value(self, source: str, measured: object) -> float:
-        if isinstance(measured, Census):
-            self.censuses[source] = measured
-            return measured.joint
-        return super()._value(source, measured)
+        self.censuses: dict[str, Census] = self.full
 
 
 class RandomReturns(_PerEnv):
@@ -151,15 +153,11 @@ class RandomReturns(_PerEnv):
     result, for the report's table (`hidden_markdown`).
     """
 
+    _kind, _number = RandomReturn, "mean"
+
     def __init__(self, measure: Callable[[str], RandomReturn | float] | None = None) -> None:
         super().__init__(measure or _random_return)
-        self.played: dict[str, RandomReturn] = {}
-
-    def _value(self, source: str, measured: object) -> float:
-        if isinstance(measured, RandomReturn):
-            self.played[source] = measured
-            return measured.mean
-        return super()._value(source, measured)
+        self.played: dict[str, RandomReturn] = self.full
 
 
 @functools.cache  # one census per env and process: reports built one after another share it
