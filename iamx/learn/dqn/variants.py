@@ -64,7 +64,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 __all__ = [
     "DQN_MASK",
@@ -157,27 +157,19 @@ DQN_MASK_SELECT = DQNVariant(
     summary="masked ε-greedy, but the target maximises over all actions",
 )
 
-DQN_MASK_FLOOR = DQNVariant(
+# the two are dqn-mask and one thing more, as their rows of the table say
+DQN_MASK_FLOOR = replace(
+    DQN_MASK,
     name="dqn-mask-floor",
-    behaviour_masked=True,
-    greedy_masked=True,
-    target_masked=True,
     floor=True,
-    penalty=0.0,
-    mr_eval=True,
     summary="dqn-mask plus a margin loss pushing invalid Q-values below the valid ones",
 )
 
-DQN_MASK_ELIM = DQNVariant(
+DQN_MASK_ELIM = replace(
+    DQN_MASK,
     name="dqn-mask-elim",
-    behaviour_masked=True,
-    greedy_masked=True,
-    target_masked=True,
-    floor=False,
-    penalty=0.0,
-    mr_eval=True,
-    summary="dqn-mask plus a head that learns the mask; unmasked it plays the predicted valid",
     learns_mask=True,
+    summary="dqn-mask plus a head that learns the mask; unmasked it plays the predicted valid",
 )
 
 DQN_NONE = DQNVariant(
