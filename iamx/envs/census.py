@@ -13,8 +13,9 @@ entries valid:
   on the unit chosen), it is the share the mask forbids, not the share the rules do.
 
 **μRTS: why one flat mask per state is what the policy sees.** Every learner masks μRTS with
-``mask_mode`` ``paper`` (the study's) or ``exact`` (iamx.learn.config refuses ``full``: its
-factorised policy does not condition on the chosen unit), and so does sb3-contrib's
+``mask_mode`` ``paper`` (the study's) or ``exact`` (PPO refuses ``full``: its sampler draws
+every component at once; a value-based run may mask per chosen source with it, which this
+census does not measure), and so does sb3-contrib's
 MaskablePPO, which reads the same flat row. In both modes the mask of a state is one row that
 no component's choice changes (iamx.envs.engine.fill_masks): the source component offers the
 cells of own units free to act, the attack component the cells of enemy units, and the action

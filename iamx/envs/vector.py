@@ -275,6 +275,16 @@ class MiningVecEnv(VectorEnv):
         self._fill_masks(E.MASK_FULL, unit)
         return unit
 
+    def masks_and_unit_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """`action_masks()` and `unit_action_masks()` together, from one pass in full mode: what
+        a learner that masks per chosen source reads at every step."""
+        unit = self._unit_masks_buffer()
+        if self.mask_mode == MaskMode.FULL:
+            return self._fill_masks(E.MASK_FULL, unit), unit
+        flat = self._fill_masks(_MASK_CODES[self.mask_mode], _NO_UNIT_MASKS)
+        self._fill_masks(E.MASK_FULL, unit)
+        return flat, unit
+
     def raw_observation(self) -> np.ndarray:
         """The five raw integer planes (N, 5, H, W) int32 (FORMAT.md), unclipped."""
         out = np.zeros((self.num_envs, 5, self.height * self.width), np.int32)

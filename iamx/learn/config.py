@@ -303,10 +303,11 @@ class TrainConfig:
 
         variant = get_algorithm(self.algo)  # raises with the valid names and the closest one
         self._validate_family(where, variant)
-        if self.mask_mode == "full":
+        if self.mask_mode == "full" and family_of(self.algo) == "ppo":
             raise ConfigError(
-                f"{where}: mask_mode 'full' needs a policy that conditions on the chosen unit, "
-                "which iamx's factorised policy does not do yet; use 'paper' or 'exact'"
+                f"{where}: mask_mode 'full' masks every component for the chosen source unit, "
+                f"which the value-based learner does (source first) and {self.algo}'s sampler, "
+                "drawing all components at once, does not; valid: 'paper' or 'exact'"
             )
 
     def _validate_family(self, where: str, variant: Any) -> None:

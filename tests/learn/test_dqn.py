@@ -205,17 +205,13 @@ def test_a_value_based_mr_evaluation_leaves_the_normaliser_alone(tmp_path):
     assert np.array_equal(trainer.normalizer.mean, before[1])
 
 
+def small_replay(folder, **kw) -> ReplayBuffer:
+    base = dict(capacity=8, slack=2, num_envs=1, obs_shape=(1,), obs_dtype=np.float32)
+    return ReplayBuffer(folder, **{**base, **kw})
+
+
 def test_replay_n_step_returns_stop_at_an_episode_end(tmp_path):
-    buf = ReplayBuffer(
-        tmp_path / "replay",
-        capacity=8,
-        slack=2,
-        num_envs=1,
-        obs_shape=(1,),
-        obs_dtype=np.float32,
-        mask_width=3,
-        num_components=1,
-    )
+    buf = small_replay(tmp_path / "replay", mask_width=3, num_components=1)
     buf.create()
     for t in range(6):  # rewards 1..6; the episode ends with transition 2
         mask = np.array([[t % 2 == 0, True, False]])
@@ -238,6 +234,30 @@ def test_replay_n_step_returns_stop_at_an_episode_end(tmp_path):
         buf.add(np.array([[t]], np.float32), np.ones((1, 3), bool), np.zeros((1, 1)),
                 np.zeros(1), np.zeros(1, bool))  # fmt: skip
     assert buf.sample(300, 1, 0.9)["obs"].min() == 14 - 8
+
+
+def test_the_replay_buffer_keeps_each_sources_row(tmp_path):
+    """Masked per chosen source (mask_mode "full"), each state's legal actions per source."""
+    buf = small_replay(tmp_path / "r", num_envs=2, mask_width=5, num_components=2, unit_rows=(2, 3))
+    buf.create()
+    rng = np.random.default_rng(0)
+    rows = rng.random((6, 2, 2, 3)) < 0.5
+    for t in range(6):
+        buf.add(
+            np.zeros((2, 1)),
+            np.ones((2, 5), bool),
+            np.zeros((2, 2)),
+            np.zeros(2),
+            np.zeros(2, bool),
+            unit_rows=rows[t],
+        )
+    # transition j (step j // 2, game j % 2) is in slot j % 10: 10 and 11 overwrote 0 and 1
+    transitions = np.array([3, 5, 10, 11])
+    sources = np.array([1, 0, 1, 0])
+    want = np.stack([rows[j // 2, j % 2, s] for j, s in zip(transitions, sources, strict=True)])
+    assert np.array_equal(buf.unit_rows(transitions % buf.slots, sources), want)
+    sample = buf.sample(4, 1, 0.9)
+    assert np.array_equal(sample["next_slot"], (sample["slot"] + 2) % buf.slots)
 
 
 def test_value_based_config_is_checked():
@@ -345,12 +365,23 @@ def _policy_and_updates(run):
     return load_checkpoint(run / "policy.pt")["model"], updates
 
 
-@pytest.mark.parametrize("algo", ["dqn-mask-floor", "dqn-mask-elim"])
-def test_a_killed_run_resumes_bit_identical_with_its_buffer(tmp_path, monkeypatch, algo):
+@pytest.mark.parametrize(
+    ("algo", "mask_mode"),
+    [("dqn-mask-floor", "paper"), ("dqn-mask-elim", "paper"), ("dqn-mask-floor", "full")],
+)
+def test_a_killed_run_resumes_bit_identical_with_its_buffer(tmp_path, monkeypatch, algo, mask_mode):
     """Killed in the middle of its 4th update, two updates after its last checkpoint, with
     transitions of the lost updates already in the replay files: resumed, the run ends with the
-    same weights and the same log as one never interrupted."""
-    cfg = tiny(algo, total_steps=4 * 32, checkpoint_interval=2, dqn_n_step=2, mr_eval=False)
+    same weights and the same log as one never interrupted (masked per chosen source too, its
+    rows per source in the buffer)."""
+    cfg = tiny(
+        algo,
+        total_steps=4 * 32,
+        checkpoint_interval=2,
+        dqn_n_step=2,
+        mr_eval=False,
+        mask_mode=mask_mode,
+    )
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     DQNTrainer(cfg, whole).run()
 

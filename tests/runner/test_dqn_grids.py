@@ -1,6 +1,7 @@
 """The shipped value-based grids: each cross-domain one is its PPO twin's env, preset and seeds
-with every value-based variant (so the two folders report side by side), and dqn-10x10 is
-dqn-4x4's settings on the larger map."""
+with every value-based variant (so the two folders report side by side), and dqn-10x10,
+dqn-16x16 and dqn-24x24 are dqn-4x4's settings on the larger maps (the larger two at twice the
+budget)."""
 
 from __future__ import annotations
 
@@ -44,9 +45,13 @@ def test_a_cross_domain_value_based_grid_mirrors_its_ppo_twin(ppo):
     assert dqn.final_eval is not None and dqn.final_eval.episodes == 20
 
 
-def test_dqn_10x10_is_dqn_4x4_on_the_larger_map():
+@pytest.mark.parametrize(
+    ("map_name", "steps"), [("10x10", 100_000), ("16x16", 200_000), ("24x24", 200_000)]
+)
+def test_a_larger_map_value_based_grid_is_dqn_4x4_on_that_map(map_name, steps):
     small = {r.run_id: r.config for r in load_grid(EXPERIMENTS / "dqn-4x4.toml").runs()}
-    large = {r.run_id: r.config for r in load_grid(EXPERIMENTS / "dqn-10x10.toml").runs()}
+    large = {r.run_id: r.config for r in load_grid(EXPERIMENTS / f"dqn-{map_name}.toml").runs()}
     assert len(large) == len(small) == len(VALUE_BASED) * 4
     for rid, cfg in small.items():
-        assert large[rid.replace("__4x4__", "__10x10__")] == cfg.replace(map="10x10")
+        expected = cfg.replace(map=map_name, total_steps=steps)
+        assert large[rid.replace("__4x4__", f"__{map_name}__")] == expected

@@ -10,6 +10,12 @@ transition that did not end its episode is transition j + N's; one that ended it
 because episodes that end, by termination or by time limit, are terminal here, as the study's
 PPO treats the time limit. So a transition costs one observation, not two.
 
+**Masks per source** (μRTS's ``mask_mode = "full"``): a sixth file holds, bit-packed, every
+source cell's own legal actions in the state (``unit_rows``, what the env's
+``unit_action_masks()`` gives), because the target needs the row of whichever source the
+online network picks in s', which is known only when the minibatch is drawn: `unit_rows`
+reads one row per sampled state. 43.8 kB a transition on 24x24, 1.7 kB on 10x10.
+
 **The window.** The buffer holds the last `capacity` transitions, [added − capacity, added);
 minibatches are drawn from it with numpy's global generator (which the checkpoint restores).
 
@@ -42,7 +48,8 @@ REPLAY_DIR = "replay"
 
 class ReplaySample(dict):
     """A minibatch as numpy arrays: obs, mask (or None), action, returns (n-step, discounted),
-    discount (γ^n, 0 where the window ended its episode), next_obs, next_mask (or None)."""
+    discount (γ^n, 0 where the window ended its episode), next_obs, next_mask (or None), and
+    the slots of obs and next_obs (`ReplayBuffer.unit_rows` reads them)."""
 
 
 class ReplayBuffer:
@@ -59,6 +66,7 @@ class ReplayBuffer:
         obs_dtype: np.dtype | type,
         mask_width: int,
         num_components: int,
+        unit_rows: tuple[int, int] = (0, 0),
     ) -> None:
         self.folder = Path(folder)
         self.capacity, self.slack, self.num_envs = int(capacity), int(slack), int(num_envs)
@@ -67,6 +75,8 @@ class ReplayBuffer:
         self.obs_dtype = np.dtype(obs_dtype)
         self.mask_width = int(mask_width)
         self.num_components = int(num_components)
+        # (sources, row width): each state's legal actions per source cell; (0, 0): none kept
+        self.unit_shape = (int(unit_rows[0]), int(unit_rows[1]))
         self.added = 0
         self._arrays: dict[str, np.memmap] | None = None
 
@@ -81,6 +91,9 @@ class ReplayBuffer:
         }
         if self.mask_width:
             out["mask"] = ((self.slots, math.ceil(self.mask_width / 8)), np.dtype(np.uint8))
+        sources, width = self.unit_shape
+        if sources:
+            out["unit_rows"] = ((self.slots, sources, math.ceil(width / 8)), np.dtype(np.uint8))
         return out
 
     @property
@@ -172,9 +185,10 @@ class ReplayBuffer:
         action: np.ndarray,
         reward: np.ndarray,
         done: np.ndarray,
+        unit_rows: np.ndarray | None = None,
     ) -> None:
         """One step of the N games: obs (N, *obs_shape), mask (N, A) bool or None, action
-        (N, K), reward (N,), done (N,)."""
+        (N, K), reward (N,), done (N,); unit_rows (N, sources, width) bool where kept."""
         a = self._arrays
         slots = (self.added + np.arange(self.num_envs)) % self.slots
         a["obs"][slots] = obs
@@ -183,6 +197,8 @@ class ReplayBuffer:
         a["done"][slots] = done
         if self.mask_width:
             a["mask"][slots] = np.packbits(np.asarray(mask, bool), axis=1)
+        if self.unit_shape[0]:
+            a["unit_rows"][slots] = np.packbits(np.asarray(unit_rows, bool), axis=2)
         self.added += self.num_envs
 
     @property
@@ -223,7 +239,15 @@ class ReplayBuffer:
             discount=np.where(alive, gamma**n_step, 0.0).astype(np.float32),
             next_obs=np.asarray(a["obs"][last]),
             next_mask=self._masks(last),
+            slot=first,
+            next_slot=last,
         )
+
+    def unit_rows(self, slots: np.ndarray, sources: np.ndarray) -> np.ndarray:
+        """(B, width) bool: the legal actions of source `sources[i]` in the state of slot
+        `slots[i]` (a `sample`'s slot or next_slot)."""
+        packed = self._arrays["unit_rows"][np.asarray(slots), np.asarray(sources)]
+        return np.unpackbits(packed, axis=1, count=self.unit_shape[1]).astype(bool)
 
     def _masks(self, slots: np.ndarray) -> np.ndarray | None:
         if not self.mask_width:

@@ -6,11 +6,18 @@ Shapes: B states, K components, W = max n_k. Q-values are padded (B, K, W) throu
 `PaddedLayout` (the PPO path's), pads at -inf so that no max or argmax can pick them;
 ``valid`` is (B, K, W) bool (False on pads) or None (unmasked). A component row with no valid
 action counts as all-valid (`effective_valid`), everywhere a mask acts.
+
+**Masks per chosen source** (μRTS's ``mask_mode = "full"``): the first component picks a
+source, and the other components' valid actions are that source's own (a `Condition` maps the
+chosen sources (B,) to the padded masks (B, K, W) they imply). Every choice is then made source
+first: the source over its valid ones, the rest over the chosen source's; component 0's row is
+the same either way, so the first argmax stands.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 import torch.nn.functional as F
@@ -19,10 +26,12 @@ from torch import Tensor
 from iamx.learn.padded import PaddedLayout
 
 __all__ = [
+    "Condition",
     "DUELING_AGGS",
     "DUELING_MEANS",
     "behaviour_entropy",
     "bdq_target",
+    "conditioned_valid",
     "effective_valid",
     "epsilon_greedy",
     "floor_loss",
@@ -43,11 +52,22 @@ DUELING_MEANS = ("all", "valid")
 DUELING_AGGS = ("mean", "max")
 
 
+#: The chosen sources (B,) int64 -> the padded masks (B, K, W) bool they imply.
+Condition = Callable[[Tensor], Tensor]
+
+
 def padded_valid(layout: PaddedLayout, mask: Tensor | None) -> Tensor | None:
     """(B, sum(nvec)) bool masks -> (B, K, W) bool, pads False; None stays None."""
     if mask is None:
         return None
     return layout.gather(mask.to(torch.bool), False)
+
+
+def conditioned_valid(layout: PaddedLayout, mask: Tensor, rows: Tensor) -> Tensor:
+    """(B, K, W) bool: component 0 from the flat masks `mask` (B, sum(nvec)), every other one
+    from `rows` (B, sum(nvec[1:])), the chosen source's own legal actions in the same order."""
+    n0 = int(layout.nvec[0])
+    return layout.gather(torch.cat([mask[:, :n0].to(torch.bool), rows.to(torch.bool)], 1), False)
 
 
 def effective_valid(layout: PaddedLayout, valid: Tensor | None, batch: int) -> Tensor:
@@ -98,8 +118,13 @@ def q_values(
     return adv.masked_fill(~real, float("-inf"))
 
 
-def greedy_actions(layout: PaddedLayout, q: Tensor, valid: Tensor | None) -> Tensor:
-    """(B, K) int64: each component's argmax over its valid actions (all with `valid` None)."""
+def greedy_actions(
+    layout: PaddedLayout, q: Tensor, valid: Tensor | None, condition: Condition | None = None
+) -> Tensor:
+    """(B, K) int64: each component's argmax over its valid actions (all with `valid` None);
+    with `condition`, source first: the other components over the chosen source's."""
+    if condition is not None:
+        valid = condition(greedy_actions(layout, q, valid)[:, 0])
     if valid is None:
         return q.argmax(dim=-1)
     allowed = effective_valid(layout, valid, q.shape[0])
@@ -112,15 +137,23 @@ def epsilon_greedy(
     valid: Tensor | None,
     epsilon: float,
     generator: torch.Generator | None = None,
+    condition: Condition | None = None,
 ) -> Tensor:
     """(B, K) actions: per state, with probability ε a uniformly random action in every
     component (over its valid actions, or all with `valid` None), else `greedy_actions`.
     Draws two tensors from torch's RNG (or `generator`) whatever ε is, so that the random
-    stream does not depend on the schedule."""
+    stream does not depend on the schedule. With `condition`, source first, exploring or not:
+    the source is drawn (or taken greedily), then the rest range over its valid actions; the
+    same two draws."""
     batch = q.shape[0]
     allowed = effective_valid(layout, valid, batch)
     explore = torch.rand(batch, generator=generator, device=q.device) < epsilon
     noise = torch.rand(allowed.shape, generator=generator, device=q.device)
+    if condition is not None:
+        random_source = noise[:, 0].masked_fill(~allowed[:, 0], -1.0).argmax(dim=-1)
+        greedy_source = greedy_actions(layout, q, valid)[:, 0]
+        valid = condition(torch.where(explore, random_source, greedy_source))
+        allowed = effective_valid(layout, valid, batch)
     random = noise.masked_fill(~allowed, -1.0).argmax(dim=-1)  # uniform over allowed entries
     greedy = greedy_actions(layout, q, valid)
     return torch.where(explore.unsqueeze(-1), random, greedy)
@@ -133,14 +166,17 @@ def bdq_target(
     q_next_online: Tensor,
     q_next_target: Tensor,
     valid_next: Tensor | None,
+    condition_next: Condition | None = None,
 ) -> Tensor:
     """(B,) Double-DQN target of action branching, shared by the components:
     ``y = returns + discount * mean_k Q_k^target(s', argmax_a Q_k^online(s', a))``, the argmax
     over the valid actions of s' when `valid_next` is given (dqn-mask's target), over all of them
-    otherwise (dqn-mask-select's and the unmasked variants'). `discount` is γ^n, 0 where the
-    n-step window ended an episode. No gradient flows through it."""
+    otherwise (dqn-mask-select's and the unmasked variants'); with `condition_next`, source
+    first (the other components over the valid actions of the source the online network picks
+    in s'). `discount` is γ^n, 0 where the n-step window ended an episode. No gradient flows
+    through it."""
     with torch.no_grad():
-        best = greedy_actions(layout, q_next_online, valid_next)
+        best = greedy_actions(layout, q_next_online, valid_next, condition_next)
         q_best = q_next_target.gather(-1, best.unsqueeze(-1)).squeeze(-1)  # (B, K)
         return returns + discount * q_best.mean(dim=-1)
 

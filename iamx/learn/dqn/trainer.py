@@ -17,6 +17,12 @@ a minibatch with its n-step returns, the BDQ target (`targets.bdq_target`, maske
 variant says), the Huber TD loss plus the floor term for dqn-mask-floor, one Adam step with the
 gradient norm clipped at ``max_grad_norm``. The learning rate is constant (PPO's annealing is
 a PPO field).
+
+With μRTS's ``mask_mode = "full"`` a masked variant masks source first (`targets`, "Masks per
+chosen source"): the behaviour, the greedy choice and the masked target pick a source over the
+valid ones, then every other component over that source's own legal actions, which the replay
+buffer keeps per source; the floor term and the validity network read the mask of the source
+taken.
 """
 
 from __future__ import annotations
@@ -38,8 +44,10 @@ from iamx.learn.config import TrainConfig
 from iamx.learn.dqn.qnet import BranchingQNet, make_qnet
 from iamx.learn.dqn.replay import REPLAY_DIR, ReplayBuffer
 from iamx.learn.dqn.targets import (
+    Condition,
     bdq_target,
     behaviour_entropy,
+    conditioned_valid,
     effective_valid,
     epsilon_greedy,
     floor_loss,
@@ -65,8 +73,17 @@ def replay_for(
     cfg: TrainConfig, desc: Any, obs_dtype: np.dtype | type, folder: str | Path
 ) -> ReplayBuffer:
     """The replay buffer a run of `cfg` on the env `desc` (an `EnvDescription`) keeps in
-    `folder`, nothing created yet: the grid reader sizes it with this before any run starts."""
+    `folder`, nothing created yet: the grid reader sizes it with this before any run starts.
+    A ValueError if `cfg` masks per chosen source (mask_mode "full") on an env that has no
+    masks per source (only μRTS's games do)."""
     nvec = np.asarray(desc.nvec, np.int64)
+    uses_mask = get_dqn_variant(cfg.algo).uses_mask
+    by_source = uses_mask and cfg.mask_mode == "full"
+    if by_source and desc.kind != "microrts":
+        raise ValueError(
+            f"mask_mode 'full': masks per chosen source unit are μRTS's, and {desc.source} has "
+            "none; valid there: 'paper' (the env's own mask, as read)"
+        )
     return ReplayBuffer(
         folder,
         capacity=cfg.dqn_buffer_size,
@@ -76,8 +93,9 @@ def replay_for(
         num_envs=cfg.num_envs,
         obs_shape=desc.obs_shape,
         obs_dtype=obs_dtype,
-        mask_width=int(nvec.sum()) if get_dqn_variant(cfg.algo).uses_mask else 0,
+        mask_width=int(nvec.sum()) if uses_mask else 0,
         num_components=len(nvec),
+        unit_rows=(int(nvec[0]), int(nvec[1:].sum())) if by_source else (0, 0),
     )
 
 
@@ -126,6 +144,8 @@ class DQNTrainer(Trainer):
         self.replay = replay_for(
             cfg, desc, self.env.single_observation_space.dtype, self.out_dir / REPLAY_DIR
         )
+        #: masks per chosen source (mask_mode "full"; replay_for refused it off μRTS)
+        self.by_source = self.replay.unit_shape[0] > 0
         if not (self.out_dir / DONE).exists():
             # refused while the run is being set up, before anything is written
             self.replay.check_fits()
@@ -198,20 +218,20 @@ class DQNTrainer(Trainer):
         for _ in range(T):
             eps = self.epsilon(self.global_step)
             self._use_threads(N)
-            masks = self.env.action_masks() if variant.uses_mask else None
-            valid = (
-                padded_valid(self.layout, torch.as_tensor(masks, device=self.device))
-                if variant.behaviour_masked
-                else None
-            )
+            masks, rows = self._read_masks(self.env) if variant.uses_mask else (None, None)
+            valid = condition = None
+            if variant.behaviour_masked:
+                valid, condition = self._valid(masks, rows)
             with torch.no_grad():
                 q = self._q(self.model, self._net_input(self.next_obs), None, for_target=False)
-            actions = epsilon_greedy(self.layout, q, valid, eps)
+            actions = epsilon_greedy(self.layout, q, valid, eps, condition=condition)
             obs, reward, done, info = self._step_env(self.env, actions)
             invalid = info["invalid"]
             # the penalty shapes the training reward only; episode returns are logged before it
             train_reward = reward - penalty * invalid.sum(axis=1) if penalty else reward
-            self.replay.add(self.next_obs, masks, actions.cpu().numpy(), train_reward, done)
+            self.replay.add(
+                self.next_obs, masks, actions.cpu().numpy(), train_reward, done, unit_rows=rows
+            )
             before, self.global_step = self.global_step, self.global_step + N
             for ep in self.tracker.add(reward, invalid, done):
                 log.write(
@@ -291,14 +311,29 @@ class DQNTrainer(Trainer):
         dev = self.device
         obs, next_obs = self._net_input(b["obs"]), self._net_input(b["next_obs"])
         valid = next_valid = None
+        condition_next: Condition | None = None
         if b["mask"] is not None:
-            valid = padded_valid(layout, torch.as_tensor(b["mask"], device=dev))
-            next_valid = padded_valid(layout, torch.as_tensor(b["next_mask"], device=dev))
+            mask = torch.as_tensor(b["mask"], device=dev)
+            next_mask = torch.as_tensor(b["next_mask"], device=dev)
+            valid = padded_valid(layout, mask)
+            next_valid = padded_valid(layout, next_mask)
+            if self.by_source:
+                # the loss reads the mask of the source taken; the target, that of the source
+                # the online network picks in s'
+                valid = self._stored_valid(mask, b["slot"], b["action"][:, 0])
+
+                def condition_next(source: torch.Tensor) -> torch.Tensor:
+                    return self._stored_valid(next_mask, b["next_slot"], source.cpu().numpy())
+
         actions = torch.as_tensor(b["action"], device=dev)
         t1 = time.perf_counter()
         returns = torch.as_tensor(b["returns"], device=dev)
         y = self.td_target(
-            next_obs, next_valid, returns, torch.as_tensor(b["discount"], device=dev)
+            next_obs,
+            next_valid,
+            returns,
+            torch.as_tensor(b["discount"], device=dev),
+            condition_next,
         )
         t2 = time.perf_counter()
         timers["sample_s"] += t1 - t0
@@ -334,6 +369,8 @@ class DQNTrainer(Trainer):
                 # how often the mask-removed argmax breaks the mask: what greedy MR evaluation
                 # plays (dqn-mask-elim: over its predicted valid actions)
                 chosen = greedy_actions(layout, q, self._mr_valid(obs))
+                if self.by_source:  # the mask of the source it chose
+                    valid = self._stored_valid(mask, b["slot"], chosen[:, 0].cpu().numpy())
                 allowed = effective_valid(layout, valid, q.shape[0])
                 ok = allowed.gather(-1, chosen.unsqueeze(-1)).squeeze(-1).all(dim=-1)
                 stats["greedy_invalid"] = 1.0 - ok.float().mean().item()
@@ -348,14 +385,51 @@ class DQNTrainer(Trainer):
         next_valid: torch.Tensor | None,
         returns: torch.Tensor,
         discount: torch.Tensor,
+        condition_next: Condition | None = None,
     ) -> torch.Tensor:
         """(B,) targets: the online network picks each component's next action (over the
-        valid ones of s' if the variant's target is masked), the target network values it."""
+        valid ones of s' if the variant's target is masked, source first with
+        `condition_next`), the target network values it."""
         with torch.no_grad():
             q_next = self._q(self.model, next_obs, next_valid, for_target=True)
             q_next_target = self._q(self.target, next_obs, next_valid, for_target=True)
-        picks = next_valid if self.variant.target_masked else None
-        return bdq_target(self.layout, returns, discount, q_next, q_next_target, picks)
+        if not self.variant.target_masked:
+            return bdq_target(self.layout, returns, discount, q_next, q_next_target, None)
+        return bdq_target(
+            self.layout, returns, discount, q_next, q_next_target, next_valid, condition_next
+        )
+
+    # ---- masks --------------------------------------------------------------------------------
+    def _read_masks(self, env: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        """The env's flat masks (N, sum(nvec)) and, masking per source, every source's own
+        legal actions (N, nvec[0], sum(nvec[1:])); else None."""
+        if self.by_source:
+            return env.masks_and_unit_rows()
+        return env.action_masks(), None
+
+    def _valid(
+        self, masks: np.ndarray, rows: np.ndarray | None
+    ) -> tuple[torch.Tensor, Condition | None]:
+        """Padded valid actions of the env's current states and, masking per source, the
+        `Condition` that narrows them to a chosen source's."""
+        dev = self.device
+        flat = torch.as_tensor(masks, device=dev)
+        valid = padded_valid(self.layout, flat)
+        if rows is None:
+            return valid, None
+        per_source = torch.as_tensor(rows, device=dev)
+        games = torch.arange(len(flat), device=dev)
+
+        def condition(source: torch.Tensor) -> torch.Tensor:
+            return conditioned_valid(self.layout, flat, per_source[games, source])
+
+        return valid, condition
+
+    def _stored_valid(self, mask: torch.Tensor, slots: np.ndarray, sources: Any) -> torch.Tensor:
+        """Padded valid actions of stored states (their flat masks `mask`, slots `slots`)
+        narrowed to the given sources' own legal actions."""
+        rows = self.replay.unit_rows(slots, np.asarray(sources))
+        return conditioned_valid(self.layout, mask, torch.as_tensor(rows, device=self.device))
 
     def _update_target(self) -> None:
         """Hard copy (dqn_tau 1) or Polyak averaging θ' <- τθ + (1 - τ)θ'."""
@@ -409,19 +483,17 @@ class DQNTrainer(Trainer):
         = the argmax of Q, sampled = ε-greedy at the final ε (dqn_eps_end); over valid actions
         if the variant's greedy choice is masked and the mask is not removed, else over all."""
         masked = self.variant.greedy_masked and not mask_removed
-        valid = (
-            padded_valid(self.layout, torch.as_tensor(env.action_masks(), device=self.device))
-            if masked
-            else None
-        )
+        valid = condition = None
+        if masked:
+            valid, condition = self._valid(*self._read_masks(env))
         with torch.no_grad():
             x = self._net_input(obs)
             q = self._q(self.model, x, None, for_target=False)
             if mask_removed:
                 valid = self._mr_valid(x)
             if deterministic:
-                return greedy_actions(self.layout, q, valid)
-            return epsilon_greedy(self.layout, q, valid, self.cfg.dqn_eps_end)
+                return greedy_actions(self.layout, q, valid, condition)
+            return epsilon_greedy(self.layout, q, valid, self.cfg.dqn_eps_end, condition=condition)
 
     def _mr_valid(self, x: torch.Tensor) -> torch.Tensor | None:
         """What a mask-removed choice ranges over, padded: the actions dqn-mask-elim's validity
