@@ -10,6 +10,12 @@ included, and each reset's, during MR evaluation too) *before* normalising it::
 
     normalizer.update(obs)          # or: x = normalizer(obs), which does both
     x = normalizer.normalize(obs)   # clip((obs − mean) / sqrt(var + 1e-8), ±10), float32
+
+The rollout's two per-step calls, the update with one observation and the normalisation of an
+image batch into the networks' (B, C, H, W) layout, run as compiled loops (`_update_one`,
+`_normalize_channels_first`): the same float64 operations in the same order as the numpy
+expressions, element by element, so the same bits (tested), at a fifth of their cost for one
+10x10 game (numpy's per-call overhead dominated it).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numba import njit
 
 __all__ = ["ObsNormalizer"]
 
@@ -73,9 +80,14 @@ class ObsNormalizer:
         total = self.count + batch_count
         if batch_count == 1:
             # The study's single game, every step: a batch of one has mean x and variance 0
-            # exactly, so skipping the reductions (half the cost) gives the same bits.
-            delta = batch[0] - self.mean
-            m2 = self.var * self.count + np.square(delta) * self.count * batch_count / total
+            # exactly, so skipping the reductions gives the same bits; compiled, as it runs
+            # at every step.
+            self.mean, self.var = _update_one(
+                batch[0].ravel(), self.mean.ravel(), self.var.ravel(), self.count, total
+            )
+            self.mean, self.var = self.mean.reshape(self.shape), self.var.reshape(self.shape)
+            self.count = total
+            return
         else:
             batch_mean = batch.mean(axis=0)
             batch_var = batch.var(axis=0)
@@ -98,6 +110,14 @@ class ObsNormalizer:
         out = np.clip((batch - self.mean) / np.sqrt(self.var + self.var_eps), -self.clip, self.clip)
         out = out.astype(np.float32)
         return out[0] if np.shape(x) == self.shape else out
+
+    def normalize_channels_first(self, x: np.ndarray) -> np.ndarray:
+        """`normalize` of a batch of images (B, H, W, C) into the networks' layout (B, C, H, W),
+        C-contiguous float32: the same values as ``np.moveaxis(normalize(x), -1, 1)``."""
+        batch = np.asarray(x)
+        if batch.ndim != 4 or batch.shape[1:] != self.shape:
+            raise ValueError(f"expected a batch of images (B, {self.shape}), actual {batch.shape}")
+        return _normalize_channels_first(batch, self.mean, self.var, self.var_eps, self.clip)
 
     def __call__(self, x: np.ndarray | torch.Tensor) -> np.ndarray:
         """Update with ``x``, then normalise it (the study's order)."""
@@ -138,3 +158,39 @@ def _to_numpy(x: torch.Tensor | np.ndarray | list[Any], shape: tuple[int, ...]) 
     if arr.shape != shape:
         raise ValueError(f"expected a saved statistic of shape {shape}, actual {arr.shape}")
     return arr
+
+
+@njit(cache=True)
+def _update_one(
+    x: np.ndarray, mean: np.ndarray, var: np.ndarray, count: float, total: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """New (mean, var), flat, after one observation `x` (flat): `ObsNormalizer.update`'s
+    float64 operations for a batch of one, in its order (delta = x - mean; m2 = var * count +
+    delta² * count * 1 / total; mean + delta * 1 / total; m2 / total)."""
+    new_mean = np.empty_like(mean)
+    new_var = np.empty_like(var)
+    for i in range(x.size):
+        delta = np.float64(x[i]) - mean[i]
+        m2 = var[i] * count + delta * delta * count * 1.0 / total
+        new_mean[i] = mean[i] + delta * 1.0 / total
+        new_var[i] = m2 / total
+    return new_mean, new_var
+
+
+@njit(cache=True)
+def _normalize_channels_first(
+    x: np.ndarray, mean: np.ndarray, var: np.ndarray, var_eps: float, clip: float
+) -> np.ndarray:
+    """clip((x - mean) / sqrt(var + var_eps), ±clip) of images x (B, H, W, C), as float32 in
+    (B, C, H, W): `ObsNormalizer.normalize`'s operations element by element."""
+    b, h, w, c = x.shape
+    out = np.empty((b, c, h, w), np.float32)
+    for n in range(b):
+        for i in range(h):
+            for j in range(w):
+                for k in range(c):
+                    v = (np.float64(x[n, i, j, k]) - mean[i, j, k]) / np.sqrt(
+                        var[i, j, k] + var_eps
+                    )
+                    out[n, k, i, j] = min(max(v, -clip), clip)
+    return out

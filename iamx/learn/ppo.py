@@ -143,10 +143,10 @@ class ActingSampler:
     """The rollout's sampler: `variants.sample_actions` for one variant and mask form with
     the batch-1 overhead cut (about half the calls, no bookkeeping of empty rows), the same
     arithmetic op for op and the same draws, so the same actions and stored log-probs bit for
-    bit (tests/learn/test_rollout.py). The mask is applied in the flat layout and gathered once;
-    the Gumbel noise is made in place; a rollout counts its empty rows from its stored masks
-    afterwards (`empty_rows`). Forms other than the two a config may name fall back to
-    `sample_actions`."""
+    bit (tests/learn/test_rollout.py). The mask is applied in the flat layout, written into a
+    padded buffer made once, and gathered once; the Gumbel noise is made in place; a rollout
+    counts its empty rows from its stored masks afterwards (`empty_rows`). Forms other than
+    the two a config may name fall back to `sample_actions`."""
 
     FORMS = (MaskForm.ACTION_PAPER, MaskForm.LOGIT)
 
@@ -155,35 +155,48 @@ class ActingSampler:
         self.layout = PaddedLayout(nvec, device)
         self.behaviour = PolicyKind.MASKED if variant.sample_masked else PolicyKind.UNMASKED
         self.kinds = {self.behaviour, variant.stored_logprob}
+        self._buffers: dict[tuple[Any, ...], torch.Tensor] = {}
 
     def __call__(self, logits: torch.Tensor, mask: torch.Tensor | None) -> SampledStep:
         """Actions (N, K) and stored log-probs (K, N); call in inference mode."""
         if self.form not in self.FORMS:
             sample = sample_actions(self.variant, logits, self.nvec, mask, form=self.form)
             return sample.actions, sample.logprob
-        layout, total = self.layout, self.layout.total
+        layout = self.layout
         fmin = torch.finfo(logits.dtype).min
         log_p = {}
         for kind in self.kinds:
+            padded = self._padded(kind, logits)
+            flat = padded[:, : layout.total]  # written in place: its pad column stays set
             if kind is PolicyKind.UNMASKED:
-                flat, pad = logits, fmin
+                flat.copy_(logits)
             elif self.form is MaskForm.ACTION_PAPER:  # padded_log_probs's x + (1 - m) log 1e-38
-                flat, pad = logits + torch.where(mask, 0.0, LOG_PAPER_SCALE), fmin
-            else:  # LOGIT: invalid entries at the dtype's minimum, pads at -inf
-                flat, pad = logits.masked_fill(~mask, fmin), float("-inf")
-            padded = torch.empty(
-                (logits.shape[0], total + 1), dtype=logits.dtype, device=logits.device
-            )
-            padded[:, :total] = flat
-            padded[:, total] = pad
+                torch.add(logits, torch.where(mask, 0.0, LOG_PAPER_SCALE), out=flat)
+            else:  # LOGIT: invalid entries at the dtype's minimum
+                flat.copy_(logits.masked_fill(~mask, fmin))
             x = padded.index_select(1, layout._flat_index).view(-1, *layout.index.shape)
             log_p[kind] = torch.log_softmax(x, dim=-1)
         behaviour = log_p[self.behaviour]
-        # gumbel_sample's draws and arithmetic, in place
+        # gumbel_sample's draws and arithmetic, in place; x + -g is x - g, bit for bit
         noise = torch.rand(behaviour.shape, device=behaviour.device, dtype=behaviour.dtype)
-        noise.clamp_min_(torch.finfo(noise.dtype).tiny).log_().neg_().log_().neg_()
-        actions = torch.argmax(behaviour + noise, dim=-1)
+        noise.clamp_min_(torch.finfo(noise.dtype).tiny).log_().neg_().log_()
+        actions = torch.argmax(behaviour - noise, dim=-1)
         return actions, take(log_p[self.variant.stored_logprob], actions)
+
+    def _padded(self, kind: PolicyKind, logits: torch.Tensor) -> torch.Tensor:
+        """The (N, total + 1) buffer a kind's logits are padded in, made once per shape with
+        its pad column set (the dtype's minimum; -inf for LOGIT's masked kind): a step
+        writes only the logits, and what it gathers from it is a new tensor."""
+        key = (kind, logits.shape[0], logits.dtype, logits.device)
+        padded = self._buffers.get(key)
+        if padded is None:
+            padded = torch.empty(
+                (logits.shape[0], self.layout.total + 1), dtype=logits.dtype, device=logits.device
+            )
+            masked_logit = kind is not PolicyKind.UNMASKED and self.form is MaskForm.LOGIT
+            padded[:, -1] = float("-inf") if masked_logit else torch.finfo(logits.dtype).min
+            self._buffers[key] = padded
+        return padded
 
     def empty_rows(self, masks: torch.Tensor) -> int:
         """States of a rollout's masks (..., sum(nvec)) with at least one all-False component
@@ -390,8 +403,13 @@ class Trainer:
             self.normalizer.update(raw)
 
     def _net_input(self, raw: np.ndarray) -> torch.Tensor:
+        image = self.desc.obs_kind == "image"
+        if image and self.normalizer is not None and np.ndim(raw) == 4:
+            # normalised straight into the networks' layout, in one compiled pass
+            x = self.normalizer.normalize_channels_first(raw)
+            return torch.as_tensor(x, device=self.device)
         x = self.normalizer.normalize(raw) if self.normalizer is not None else raw
-        if self.desc.obs_kind == "image":  # (N, H, W, C) -> (N, C, H, W): an axis move
+        if image:  # (N, H, W, C) -> (N, C, H, W): an axis move
             x = np.ascontiguousarray(np.moveaxis(x, -1, 1))
         return torch.as_tensor(x, dtype=torch.float32, device=self.device)
 

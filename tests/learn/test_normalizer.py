@@ -109,3 +109,22 @@ def test_one_observation_update_is_bit_identical_to_the_pooled_formula():
     np.testing.assert_array_equal(norm.mean, mean)
     np.testing.assert_array_equal(norm.var, var)
     assert norm.count == count
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_normalize_channels_first_gives_the_bits_of_normalize_and_an_axis_move(dtype):
+    """The compiled pass the rollout uses: the same float32 bits as normalize + an axis move,
+    clipped entries included (an element seen once at 0, then at 3, is 3 / ~1e-4 standard
+    deviations away)."""
+    x = data(40, seed=5)
+    norm = ObsNormalizer(SHAPE)
+    for obs in x[:30]:
+        norm.update(obs)
+    batch = (x[30:] * 2).astype(dtype)
+    got = norm.normalize_channels_first(batch)
+    want = np.ascontiguousarray(np.moveaxis(norm.normalize(batch), -1, 1))
+    assert got.dtype == np.float32 and got.flags.c_contiguous and got.shape == (10, 27, 4, 4)
+    assert np.abs(want).max() == 10.0  # some entries clip
+    np.testing.assert_array_equal(got.view(np.int32), want.view(np.int32))
+    with pytest.raises(ValueError, match="expected a batch of images"):
+        norm.normalize_channels_first(batch[0])
