@@ -369,9 +369,10 @@ class DQNTrainer(Trainer):
                 # how often the mask-removed argmax breaks the mask: what greedy MR evaluation
                 # plays (dqn-mask-elim: over its predicted valid actions)
                 chosen = greedy_actions(layout, q, self._mr_valid(obs))
+                judged = valid
                 if self.by_source:  # the mask of the source it chose
-                    valid = self._stored_valid(mask, b["slot"], chosen[:, 0].cpu().numpy())
-                allowed = effective_valid(layout, valid, q.shape[0])
+                    judged = self._stored_valid(mask, b["slot"], chosen[:, 0].cpu().numpy())
+                allowed = effective_valid(layout, judged, q.shape[0])
                 ok = allowed.gather(-1, chosen.unsqueeze(-1)).squeeze(-1).all(dim=-1)
                 stats["greedy_invalid"] = 1.0 - ok.float().mean().item()
             if diagnose:
