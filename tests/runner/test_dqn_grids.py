@@ -55,3 +55,14 @@ def test_a_larger_map_value_based_grid_is_dqn_4x4_on_that_map(map_name, steps):
     for rid, cfg in small.items():
         expected = cfg.replace(map=map_name, total_steps=steps)
         assert large[rid.replace("__4x4__", f"__{map_name}__")] == expected
+
+
+def test_dqn_4x4_full_is_dqn_4x4_masked_per_chosen_unit():
+    """Each run has its twin in dqn-4x4: the same seed and settings, the mask the only change."""
+    flat = {r.run_id: r.config for r in load_grid(EXPERIMENTS / "dqn-4x4.toml").runs()}
+    full = {r.run_id: r.config for r in load_grid(EXPERIMENTS / "dqn-4x4-full.toml").runs()}
+    assert sorted(full) == sorted(
+        k for k in flat if k.split("__")[0] in ("dqn-mask", "dqn-mask-elim")
+    )
+    for rid, cfg in full.items():
+        assert cfg.mask_mode == "full" and cfg == flat[rid].replace(mask_mode="full")
