@@ -315,9 +315,10 @@ class DQNTrainer(Trainer):
         if b["mask"] is not None:
             mask = torch.as_tensor(b["mask"], device=dev)
             next_mask = torch.as_tensor(b["next_mask"], device=dev)
-            valid = padded_valid(layout, mask)
             next_valid = padded_valid(layout, next_mask)
-            if self.by_source:
+            if not self.by_source:
+                valid = padded_valid(layout, mask)
+            else:
                 # the loss reads the mask of the source taken; the target, that of the source
                 # the online network picks in s'
                 valid = self._stored_valid(mask, b["slot"], b["action"][:, 0])
