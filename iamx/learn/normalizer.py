@@ -82,12 +82,10 @@ class ObsNormalizer:
             # The study's single game, every step: a batch of one has mean x and variance 0
             # exactly, so skipping the reductions gives the same bits; compiled, as it runs
             # at every step.
-            self.mean, self.var = _update_one(
+            mean, var = _update_one(
                 batch[0].ravel(), self.mean.ravel(), self.var.ravel(), self.count, total
             )
-            self.mean, self.var = self.mean.reshape(self.shape), self.var.reshape(self.shape)
-            self.count = total
-            return
+            self.mean, self.var = mean.reshape(self.shape), var.reshape(self.shape)
         else:
             batch_mean = batch.mean(axis=0)
             batch_var = batch.var(axis=0)
@@ -97,8 +95,8 @@ class ObsNormalizer:
                 + batch_var * batch_count
                 + np.square(delta) * self.count * batch_count / total
             )
-        self.mean = self.mean + delta * batch_count / total
-        self.var = m2 / total
+            self.mean = self.mean + delta * batch_count / total
+            self.var = m2 / total
         self.count = total
 
     def normalize(self, x: np.ndarray | torch.Tensor) -> np.ndarray:
