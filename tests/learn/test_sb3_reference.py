@@ -1,6 +1,8 @@
 """The reference row sb3-maskable-ppo (iamx.learn.reference): sb3-contrib's MaskablePPO trained
 on iamx's games, logged, saved and played like iamx's own variants."""
 
+import tempfile
+
 import pytest
 
 from iamx.cli import main
@@ -47,6 +49,16 @@ def test_the_grids_settings_reach_maskableppo_where_they_mean_the_same(tmp_path)
         cfg.learning_rate / 2
     )
     assert sb3.policy.optimizer.defaults["eps"] == 1e-8
+
+
+def test_a_run_writes_nothing_outside_its_folder(tmp_path, monkeypatch):
+    """sb3's own logger set-up makes an SB3-<time> folder in the temp dir; iamx's must not."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    make_learner(config(), tmp_path / "run")
+    assert list(tmp.iterdir()) == []
 
 
 def test_its_log_has_iamxs_channels_and_reads_back_through_summary_and_report(trained, capsys):

@@ -183,7 +183,7 @@ class MaskablePPOTrainer(Trainer):
     def _networks(self) -> SB3Policy:
         """sb3's MaskablePPO on iamx's games, with the grid's settings (module docstring)."""
         from stable_baselines3.common.callbacks import BaseCallback
-        from stable_baselines3.common.logger import configure
+        from stable_baselines3.common.logger import Logger
 
         cfg = self.cfg
         lr0 = cfg.learning_rate
@@ -216,7 +216,9 @@ class MaskablePPOTrainer(Trainer):
             device=cfg.device,
             verbose=0,
         )
-        self.sb3.set_logger(configure(None, []))  # values read after each update, none printed
+        # values read after each update, none printed; Logger itself, since sb3's configure()
+        # makes an empty SB3-<time> folder under the temp dir for every run
+        self.sb3.set_logger(Logger(folder=None, output_formats=[]))
         # what sb3's learn() would set up: its episode statistics (iamx logs its own)
         self.sb3.ep_info_buffer, self.sb3.ep_success_buffer = deque(maxlen=100), deque(maxlen=100)
 
