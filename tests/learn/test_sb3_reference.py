@@ -1,14 +1,17 @@
 """The reference row sb3-maskable-ppo (iamx.learn.reference): sb3-contrib's MaskablePPO trained
 on iamx's games, logged, saved and played like iamx's own variants."""
 
+import contextlib
 import tempfile
 
 import pytest
+import torch
 
 from iamx.cli import main
 from iamx.learn.algorithms import family_of, get_algorithm
 from iamx.learn.config import preset_config
 from iamx.learn.learner import learner_class, load_learner, make_learner
+from iamx.learn.reference import sb3 as sb3_module
 from iamx.learn.reference.sb3 import MaskablePPOTrainer
 from iamx.report import build_report
 from iamx.runlog import read_run_log
@@ -105,3 +108,35 @@ def test_a_stopped_run_resumes_from_its_checkpoint(tmp_path):
     assert again["status"] == "done" and again["resumed_from"] == 64
     log = read_run_log(run / "run.mcap")
     assert [u["update"] for u in log.updates] == [1, 2] and (run / "policy.pt").exists()
+
+
+def test_training_without_the_distributions_checks_changes_no_value(tmp_path, monkeypatch):
+    """sb3 runs with torch's argument checks off (they only check): the same run with them on
+    trains the same weights and logs the same losses, and the default is restored after."""
+    default = torch.distributions.Distribution._validate_args
+    fast = make_learner(config(), tmp_path / "fast")
+    seen = []
+    collect = fast.sb3.collect_rollouts
+
+    def recording(*args, **kwargs):
+        seen.append(torch.distributions.Distribution._validate_args)
+        return collect(*args, **kwargs)
+
+    fast.sb3.collect_rollouts = recording
+    fast.run()
+    assert seen == [False, False]
+    assert torch.distributions.Distribution._validate_args is default
+    monkeypatch.setattr(sb3_module, "_unchecked_distributions", contextlib.nullcontext)
+    monkeypatch.setattr(torch.distributions.Distribution, "_validate_args", True)
+    checked = make_learner(config(), tmp_path / "checked")
+    checked.run()
+    for a, b in zip(
+        fast.model.state_dict().values(), checked.model.state_dict().values(), strict=True
+    ):
+        assert torch.equal(a, b)
+    losses = ("policy_loss", "value_loss", "entropy", "approx_kl")
+    for a, b in zip(
+        *(read_run_log(r / "run.mcap").updates for r in (fast.out_dir, checked.out_dir)),
+        strict=True,
+    ):
+        assert [a[k] for k in losses] == [b[k] for k in losses]

@@ -34,7 +34,8 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +84,20 @@ class SB3Policy(nn.Module):
 
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
         return {"shared": list(self.parameters())}
+
+
+@contextmanager
+def _unchecked_distributions() -> Iterator[None]:
+    """torch's distributions without their argument checks, restored after. sb3's masked
+    distribution builds a `Categorical` per action component two to three times a step, and the
+    checks (on by default, off under ``python -O``) cost about a third of a μRTS run's time;
+    they only check, so every value and random draw is the same without them."""
+    before = torch.distributions.Distribution._validate_args
+    torch.distributions.Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        torch.distributions.Distribution.set_default_validate_args(before)
 
 
 def _vec_env(trainer: MaskablePPOTrainer) -> Any:
@@ -240,13 +255,15 @@ class MaskablePPOTrainer(Trainer):
             sb3._last_obs = self.sb3_env.reset()
             sb3._last_episode_starts = np.ones(n, bool)
         sb3.num_timesteps = self.global_step
-        sb3.collect_rollouts(self.sb3_env, self._callback, sb3.rollout_buffer, cfg.num_steps)
+        with _unchecked_distributions():
+            sb3.collect_rollouts(self.sb3_env, self._callback, sb3.rollout_buffer, cfg.num_steps)
         rollout_s = time.perf_counter() - t_start
         t_update = time.perf_counter()
         self.update += 1
         # iamx's schedule: lr0 * (1 - t/T), t counting this rollout's steps
         sb3._current_progress_remaining = max(0.0, 1.0 - self.global_step / cfg.total_steps)
-        sb3.train()
+        with _unchecked_distributions():
+            sb3.train()
         lr = float(sb3.policy.optimizer.param_groups[0]["lr"])
         values = dict(sb3.logger.name_to_value)
         sb3.logger.dump()  # clears them
