@@ -4,7 +4,7 @@
 #   experiments/benchmark.sh            # from the repository root (or anywhere: it cd's there)
 #
 # It runs `iamx report` over every domain's results folder that holds a run: the four μRTS maps
-# with their reruns and 4x4's sb3-maskable-ppo row (sb3-4x4), Taxi, Connect Four, the bench-*
+# with their reruns and sb3-maskable-ppo rows (sb3-4x4 to sb3-24x24), Taxi, Connect Four, the bench-*
 # grids (Leduc hold'em, JobShop, Knapsack, chess) and the value-based ones (bench-*-dqn,
 # connect-four-dqn, dqn-*), with
 #   --normalize threshold   an IQM over domains, each return divided by its solve threshold
@@ -26,13 +26,15 @@ NOTES=results/BENCHMARK-notes.md
 # In the report's order: the study's domain first, then the others, then value-based grids.
 candidates=(
   results/paper-4x4 results/paper-4x4-rerun results/sb3-4x4
-  results/paper-10x10 results/paper-10x10-rerun
-  results/paper-16x16 results/paper-24x24
+  results/paper-10x10 results/paper-10x10-rerun results/sb3-10x10
+  results/paper-16x16 results/sb3-16x16 results/paper-24x24 results/sb3-24x24
   results/taxi results/connect-four
   results/bench-leduc results/bench-jobshop results/bench-knapsack results/bench-chess
 )
+# dqn-4x4-full is not a domain's grid but dqn-4x4's twin with another mask (mask_mode full): its
+# runs carry dqn-4x4's variant names and seeds, so one table would pool the two masks as one.
 for dir in results/bench-*-dqn results/connect-four-dqn results/dqn-*; do
-  [[ -d $dir ]] && candidates+=("$dir")
+  [[ -d $dir && $dir != results/dqn-4x4-full ]] && candidates+=("$dir")
 done
 
 folders=()
