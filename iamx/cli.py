@@ -33,7 +33,7 @@ def _cmd_maps(args: argparse.Namespace) -> int:
 
 
 def _cmd_envs(args: argparse.Namespace) -> int:
-    from iamx.envs.census import census, random_return
+    from iamx.envs.census import census, format_hidden, random_return
 
     if args.episodes < 0:
         raise ValueError(f"--episodes: expected 0 (no play) or more, got {args.episodes}")
@@ -51,11 +51,11 @@ def _cmd_envs(args: argparse.Namespace) -> int:
     print("|---|---|---|---:|---:|---|" + extra[1])
     for c, r in zip(found, played, strict=True):
         threshold = "–" if c.solve_threshold is None else f"{c.solve_threshold:g}"
-        per = "–" if c.discrete else ", ".join(f"{h:.1%}" for h in c.components)
+        per = "–" if c.discrete else ", ".join(format_hidden(h) for h in c.components)
         ret = "" if r is None else f" {r.mean:.4g} ± {r.std:.3g} |"
         print(
-            f"| {c.source} | {c.action_space} | {c.mask_source} | {threshold} | {c.joint:.1%} "
-            f"| {per} |{ret}"
+            f"| {c.source} | {c.action_space} | {c.mask_source} | {threshold} "
+            f"| {format_hidden(c.joint)} | {per} |{ret}"
         )
     print(
         f"\nhidden: the mean share of the action space the mask forbids over the states of "

@@ -42,6 +42,7 @@ it), or an env with no mask (`MaskError` lists the conventions tried).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,7 @@ __all__ = [
     "Census",
     "RandomReturn",
     "census",
+    "format_hidden",
     "hidden_shares",
     "iamx_env_ids",
     "random_return",
@@ -92,6 +94,20 @@ class Census:
     @property
     def discrete(self) -> bool:
         return len(self.nvec) == 1
+
+
+def format_hidden(fraction: float) -> str:
+    """A hidden fraction as a percentage, to one decimal, or above 99.9% to as many as show two
+    digits of the share left valid: the larger μRTS maps hide 99.95% to 99.999% jointly, which
+    one decimal would print as 100.0%, as if nothing were left.
+
+    >>> format_hidden(0.982), format_hidden(0.9995), format_hidden(0.999988)
+    ('98.2%', '99.950%', '99.9988%')
+    """
+    if not 0.999 <= fraction < 1.0:
+        return f"{fraction:.1%}"
+    decimals = 1 - math.floor(math.log10((1.0 - fraction) * 100))
+    return f"{fraction * 100:.{decimals}f}%"
 
 
 def hidden_shares(masks: np.ndarray, nvec: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:

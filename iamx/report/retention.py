@@ -6,7 +6,9 @@ One mark per run that has an MR result, one colour per algorithm:
   that the mask forbids over the states masked random play visits (`iamx.envs.census`, as
   `iamx envs` prints it). It is measured here, once per environment and report
   (`HiddenFractions`), by `CENSUS_STEPS_REPORT` steps of masked random play (seconds each; chess,
-  whose every step copies a board, tens of seconds), the numbers `iamx envs ENV` prints.
+  whose every step copies a board, tens of seconds), the numbers `iamx envs ENV` prints. Drawn
+  on a log-odds scale (`log_odds`), ticks labelled as the fraction: the domains crowd near 1,
+  where a linear axis would put μRTS's four maps, JobShop and chess in one column.
 - **y, MR retention**: how much of its trained return a policy keeps with its mask removed,
   ``(MR - floor) / (trained - floor)``, with the trained return the mean of the last training
   episodes and MR the mean of the last MR evaluation episodes (sampled, as Table 2's columns).
@@ -47,6 +49,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +60,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from iamx.envs.census import CENSUS_STEPS, RANDOM_EPISODES, Census, RandomReturn
+from iamx.envs.census import CENSUS_STEPS, RANDOM_EPISODES, Census, RandomReturn, format_hidden
 from iamx.report.metrics import LAST_N, RunMetrics
 
 __all__ = [
@@ -291,7 +294,7 @@ def retention_figure(
     low, high = Y_RANGE
     for algo in algos:
         mine = [p for p in points if p.algo == algo]
-        x = np.array([p.hidden for p in mine]) + rng.uniform(-0.006, 0.006, len(mine))
+        x = log_odds([p.hidden for p in mine]) + rng.uniform(-0.04, 0.04, len(mine))
         y = np.array([p.retention for p in mine])
         inside = (y >= low) & (y <= high)
         color = _color(algo, algos)
@@ -315,7 +318,7 @@ def retention_figure(
         )
     ax.axhline(1.0, color="grey", linewidth=0.8, linestyle="--")
     ax.axhline(0.0, color="grey", linewidth=0.8)
-    ax.set_xlim(0.0, 1.02)
+    _hidden_axis(ax, [p.hidden for p in points])
     ax.set_ylim(low - 0.05, high + 0.05)
     beyond = sum(not low <= p.retention <= high for p in points)
     if beyond:
@@ -327,7 +330,9 @@ def retention_figure(
             fontsize="x-small",
             color="dimgrey",
         )
-    ax.set_xlabel("hidden fraction: mean share of the action space the mask forbids")
+    ax.set_xlabel(
+        "hidden fraction: mean share of the action space the mask forbids (log-odds scale)"
+    )
     ax.set_ylabel("MR retention: (MR - floor) / (trained - floor)")
     fig.suptitle(
         "What a policy keeps with its mask removed, against how much the mask hides\n"
@@ -342,20 +347,45 @@ def retention_figure(
     return fig
 
 
-LABEL_GAP = 0.02
-"""Envs whose hidden fractions lie closer than this share one label atop the figure."""
+HIDDEN_CLIP = 1e-6
+"""How near 0 or 1 a hidden fraction is drawn: its log-odds are infinite at either end."""
+
+HIDDEN_TICKS = (0.01, 0.1, 0.5, 0.9, 0.99, 0.999, 0.9999, 0.99999)
+
+
+def log_odds(hidden: Sequence[float] | np.ndarray) -> np.ndarray:
+    """The figure's x: log10(h / (1 - h)), which spreads the hidden fractions where domains
+    differ most, near 1 (μRTS 4x4 hides 98.2% jointly, JobShop 99.6%, 24x24 99.999%: a linear
+    axis stacks them in one column) and near 0, and leaves the middle as it is."""
+    h = np.clip(np.asarray(hidden, float), HIDDEN_CLIP, 1.0 - HIDDEN_CLIP)
+    return np.log10(h / (1.0 - h))
+
+
+def _hidden_axis(ax: Any, hidden: Sequence[float]) -> None:
+    """x limits around the marks, with ticks at 1%, 10%, 50%, 90%, 99%, ... labelled as the
+    hidden fraction itself."""
+    x = log_odds(hidden)
+    lo, hi = min(x.min(), log_odds([0.1])[0]) - 0.3, max(x.max(), log_odds([0.9])[0]) + 0.3
+    ticks = [t for t in HIDDEN_TICKS if lo <= log_odds([t])[0] <= hi]
+    ax.set_xticks(log_odds(ticks), [f"{t * 100:g}%" for t in ticks])
+    ax.set_xlim(lo, hi)
+
+
+LABEL_GAP = 0.25
+"""Envs closer than this on the figure's x (log-odds) share one label atop it."""
 
 
 def _labels(points: Sequence[RetentionPoint]) -> list[tuple[float, list[str]]]:
-    """(x, env names) of each label: the envs by hidden fraction, those within `LABEL_GAP` of
-    the previous one joined to its label, which sits at the group's first x."""
+    """(x, env names) of each label, x in log-odds: the envs by hidden fraction, those within
+    `LABEL_GAP` of the previous one joined to its label, which sits at the group's first x."""
     first: dict[str, float] = {}
     for p in points:
-        first.setdefault(p.env, p.hidden)
+        first.setdefault(p.env, float(log_odds([p.hidden])[0]))
     out: list[tuple[float, list[str]]] = []
-    last = -1.0
+    last = -math.inf
     for env, x in sorted(first.items(), key=lambda item: (item[1], item[0])):
-        name = env.removeprefix("iamx_")
+        # short enough to stay above the marks: iamx_LeducHoldemVsRandom-v0 -> LeducHoldem
+        name = re.sub(r"-v\d+$", "", env.removeprefix("iamx_")).replace("VsRandom", "")
         if out and x - last < LABEL_GAP:
             out[-1][1].append(name)
         else:
@@ -414,10 +444,10 @@ def hidden_markdown(
             why = hidden.failures.get(source, "not measured").replace("|", "/")
             cells = ["–", "–", f"not measured: {why}", "–"]
         elif c is None:
-            cells = ["–", "–", f"{fraction:.1%}", "–"]
+            cells = ["–", "–", format_hidden(fraction), "–"]
         else:
-            per = "–" if c.discrete else ", ".join(f"{h:.1%}" for h in c.components)
-            cells = [c.action_space.replace("|", "/"), c.mask_source, f"{c.joint:.1%}", per]
+            per = "–" if c.discrete else ", ".join(format_hidden(h) for h in c.components)
+            cells = [c.action_space.replace("|", "/"), c.mask_source, format_hidden(c.joint), per]
         if random is not None:
             cells.append(_random_cell(random, source))
         rows.append(f"| {env} | " + " | ".join(cells) + " |")
@@ -502,7 +532,9 @@ def retention_markdown(
             ci = iqm_ci([values])
             cells.append(f"{ci.point:.2f} [{ci.low:.2f}, {ci.high:.2f}] ({len(values)})")
         rows.append(
-            f"| {env} | {mine[0].hidden:.1%} | {mine[0].floor:.4g} | " + " | ".join(cells) + " |"
+            f"| {env} | {format_hidden(mine[0].hidden)} | {mine[0].floor:.4g} | "
+            + " | ".join(cells)
+            + " |"
         )
     if at_floor:
         runs = "1 run" if len(at_floor) == 1 else f"{len(at_floor)} runs"

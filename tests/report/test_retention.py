@@ -144,8 +144,38 @@ def test_envs_of_one_column_share_a_label():
     def at(env, x):
         return RetentionPoint(f"on-piam__{env}", env, "on-piam", x, 1.0)
 
-    points = [at("10x10", 0.9995), at("iamx_Leduc", 0.27), at("4x4", 0.982), at("24x24", 1.0)]
-    assert _labels(points) == [(0.27, ["Leduc"]), (0.982, ["4x4", "10x10", "24x24"])]
+    points = [at("10x10", 0.9995), at("iamx_Leduc", 0.27), at("4x4", 0.982), at("x", 0.9996)]
+    points.append(at("24x24", 1.0))  # drawn as 1 - 1e-6, its log-odds infinite otherwise
+    points.append(at("iamx_ChessVsRandom-v0", 0.994))  # named short, to stay above the marks
+    labels = _labels(points)
+    names = [["Leduc"], ["4x4"], ["Chess"], ["10x10", "x"], ["24x24"]]
+    assert [n for _, n in labels] == names
+    assert [x for x, _ in labels] == pytest.approx([-0.432, 1.737, 2.219, 3.301, 6.0], abs=1e-3)
+
+
+def test_the_hidden_axis_spreads_the_fractions_near_one():
+    from iamx.envs.census import format_hidden
+    from iamx.report.retention import RetentionPoint, log_odds, retention_figure
+
+    # 98.2%, 99.6% and 99.999% a decade of odds or more apart; 50% in the middle, at 0
+    assert log_odds([0.5, 0.9, 0.99, 0.999]) == pytest.approx([0.0, 0.9542, 1.9956, 2.9996], 1e-3)
+    points = [
+        RetentionPoint(f"on-piam__{e}__s1", e, "on-piam", h, 0.5)
+        for e, h in [("Leduc", 0.27), ("4x4", 0.982), ("24x24", 0.999988)]
+    ]
+    ax = retention_figure(points).axes[0]
+    labels = [t.get_text() for t in ax.get_xticklabels()]
+    assert labels == ["10%", "50%", "90%", "99%", "99.9%", "99.99%", "99.999%"]
+    lo, hi = ax.get_xlim()
+    assert lo < log_odds([0.27])[0] and log_odds([0.999988])[0] < hi
+    # and the tables print the share left where one decimal would round it to 100%
+    assert [format_hidden(h) for h in (0.035, 0.982, 0.9995, 0.999988, 1.0)] == [
+        "3.5%",
+        "98.2%",
+        "99.950%",
+        "99.9988%",
+        "100.0%",
+    ]
 
 
 class FixedReturnEnv(gym.Env):
