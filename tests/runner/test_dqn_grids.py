@@ -37,7 +37,15 @@ def test_a_cross_domain_value_based_grid_mirrors_its_ppo_twin(ppo):
     )
     assert all(family_of(a) == "ppo" for a in twin.algorithms)
     # the settings both families read, other than the learning rate, are the twin's
-    shared = ("num_envs", "num_steps", "mr_interval", "mr_steps", "mr_num_envs", "gamma")
+    shared = (
+        "num_envs",
+        "num_steps",
+        "mr_interval",
+        "mr_steps",
+        "mr_num_envs",
+        "gamma",
+        "mlp_hidden",
+    )
     ref = twin.runs()[0].config
     for run in dqn.runs():
         assert all(getattr(run.config, f) == getattr(ref, f) for f in shared), run.run_id
