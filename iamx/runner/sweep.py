@@ -292,7 +292,7 @@ def _auto_refusal(cfg: TrainConfig) -> str | None:
     from iamx.runner.lockstep import group_key
 
     if group_key(cfg) is None:
-        return "value-based and shared-trunk runs train one per process"
+        return "value-based, reference-row and shared-trunk runs train one per process"
     if cfg.preset == "paper":
         # one game a step: a group's update cost 1.05x the runs' alone, only the start-ups
         # were saved, and the study's protocol is timed and compared one run per process
