@@ -364,10 +364,12 @@ def log_odds(hidden: Sequence[float] | np.ndarray) -> np.ndarray:
 def _hidden_axis(ax: Any, hidden: Sequence[float]) -> None:
     """x limits around the marks, with ticks at 1%, 10%, 50%, 90%, 99%, ... labelled as the
     hidden fraction itself."""
-    x = log_odds(hidden)
-    lo, hi = min(x.min(), log_odds([0.1])[0]) - 0.3, max(x.max(), log_odds([0.9])[0]) + 0.3
-    ticks = [t for t in HIDDEN_TICKS if lo <= log_odds([t])[0] <= hi]
-    ax.set_xticks(log_odds(ticks), [f"{t * 100:g}%" for t in ticks])
+    x, at = log_odds(hidden), log_odds(HIDDEN_TICKS)
+    lo, hi = min(x.min(), -math.log10(9)) - 0.3, max(x.max(), math.log10(9)) + 0.3  # 10%, 90%
+    shown = (at >= lo) & (at <= hi)
+    ax.set_xticks(
+        at[shown], [f"{t * 100:g}%" for t, s in zip(HIDDEN_TICKS, shown, strict=True) if s]
+    )
     ax.set_xlim(lo, hi)
 
 
@@ -380,10 +382,11 @@ def _labels(points: Sequence[RetentionPoint]) -> list[tuple[float, list[str]]]:
     `LABEL_GAP` of the previous one joined to its label, which sits at the group's first x."""
     first: dict[str, float] = {}
     for p in points:
-        first.setdefault(p.env, float(log_odds([p.hidden])[0]))
+        first.setdefault(p.env, p.hidden)
+    xs = dict(zip(first, log_odds(list(first.values())).tolist(), strict=True))
     out: list[tuple[float, list[str]]] = []
     last = -math.inf
-    for env, x in sorted(first.items(), key=lambda item: (item[1], item[0])):
+    for env, x in sorted(xs.items(), key=lambda item: (item[1], item[0])):
         # short enough to stay above the marks: iamx_LeducHoldemVsRandom-v0 -> LeducHoldem
         name = re.sub(r"-v\d+$", "", env.removeprefix("iamx_")).replace("VsRandom", "")
         if out and x - last < LABEL_GAP:
