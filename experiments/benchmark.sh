@@ -1,12 +1,20 @@
 #!/usr/bin/env bash
-# The cross-domain benchmark of masking: one command that regenerates results/BENCHMARK.md.
+# The cross-domain benchmark of masking: its grids, the runs they train, and its page.
 #
-#   experiments/benchmark.sh            # from the repository root (or anywhere: it cd's there)
+#   experiments/benchmark.sh                 # regenerate results/BENCHMARK.md from what is in results/
+#   experiments/benchmark.sh --runs [ARGS]   # train every grid's missing runs (iamx sweep ARGS),
+#                                            # grid after grid; run it again after any crash
+#   experiments/benchmark.sh --list          # the grid files, one a line, in the page's order
 #
-# It runs `iamx report` over every domain's results folder that holds a run: the four μRTS maps
-# with their reruns and sb3-maskable-ppo rows (sb3-4x4 to sb3-24x24), Taxi, Connect Four, the bench-*
+# From the repository root (or anywhere: it cd's there). The benchmark is the grids listed
+# below, each trained into results/<grid name> (iamx sweep's default): the four μRTS maps with
+# their reruns and sb3-maskable-ppo rows (sb3-4x4 to sb3-24x24), Taxi, Connect Four, the bench-*
 # grids (Leduc hold'em, JobShop, Knapsack, chess) and the value-based ones (bench-*-dqn,
-# connect-four-dqn, dqn-*), with
+# connect-four-dqn, dqn-*). --runs hands ARGS to every `iamx sweep` (--jobs 2, --dry-run to see
+# each grid's state); a clone's committed runs are done on disk, so it trains only what is
+# missing, and a grid whose sweep fails does not stop the next (the exit status says so).
+#
+# The page runs `iamx report` over every grid's folder that holds a run, with
 #   --normalize threshold   an IQM over domains, each return divided by its solve threshold
 #   --finished-only         a run still training is left out and listed as pending, so a grid
 #                           that is partly done shows its finished seeds only
@@ -24,17 +32,54 @@ PLOTS=results/benchmark
 NOTES=results/BENCHMARK-notes.md
 
 # In the report's order: the study's domain first, then the others, then value-based grids.
-candidates=(
-  results/paper-4x4 results/paper-4x4-rerun results/sb3-4x4
-  results/paper-10x10 results/paper-10x10-rerun results/sb3-10x10
-  results/paper-16x16 results/sb3-16x16 results/paper-24x24 results/sb3-24x24
-  results/taxi results/connect-four
-  results/bench-leduc results/bench-jobshop results/bench-knapsack results/bench-chess
+grids=(
+  paper-4x4 paper-4x4-rerun sb3-4x4
+  paper-10x10 paper-10x10-rerun sb3-10x10
+  paper-16x16 sb3-16x16 paper-24x24 sb3-24x24
+  taxi connect-four
+  bench-leduc bench-jobshop bench-knapsack bench-chess
 )
 # dqn-4x4-full is not a domain's grid but dqn-4x4's twin with another mask (mask_mode full): its
 # runs carry dqn-4x4's variant names and seeds, so one table would pool the two masks as one.
-for dir in results/bench-*-dqn results/connect-four-dqn results/dqn-*; do
-  [[ -d $dir && $dir != results/dqn-4x4-full ]] && candidates+=("$dir")
+for file in experiments/bench-*-dqn.toml experiments/connect-four-dqn.toml experiments/dqn-*.toml; do
+  name=$(basename "$file" .toml)
+  [[ $name != dqn-4x4-full ]] && grids+=("$name")
+done
+
+case "${1:-}" in
+  --list)
+    printf 'experiments/%s.toml\n' "${grids[@]}"
+    exit 0
+    ;;
+  --runs)
+    shift
+    for arg in "$@"; do
+      if [[ $arg == --out || $arg == --out=* || $arg == --results* ]]; then
+        echo "benchmark.sh --runs: $arg: each grid trains into its own results/<grid name>; valid: any other iamx sweep argument" >&2
+        exit 2
+      fi
+    done
+    failed=()
+    for name in "${grids[@]}"; do
+      echo "benchmark: iamx sweep experiments/$name.toml $*" >&2
+      "$IAMX" sweep "experiments/$name.toml" "$@" || failed+=("$name")
+    done
+    if ((${#failed[@]})); then
+      echo "benchmark: these grids' sweeps did not finish: ${failed[*]}" >&2
+      exit 1
+    fi
+    exit 0
+    ;;
+  "") ;;
+  *)
+    echo "benchmark.sh: unknown argument '$1'; valid: --runs [iamx sweep args], --list, or none" >&2
+    exit 2
+    ;;
+esac
+
+candidates=()
+for name in "${grids[@]}"; do
+  candidates+=("results/$name")
 done
 
 folders=()
@@ -83,7 +128,11 @@ from pathlib import Path
 path = Path(sys.argv[1])
 lines = path.read_text(encoding="utf-8").split("\n")
 lines[0] = "# The cross-domain benchmark of masking"
-lines.insert(2, "Regenerate with `experiments/benchmark.sh`, which ran the command below.\n")
+lines.insert(
+    2,
+    "Regenerate with `experiments/benchmark.sh`, which ran the command below; train the runs it\n"
+    "lacks with `experiments/benchmark.sh --runs` (docs/domains.md).\n",
+)
 path.write_text("\n".join(lines), encoding="utf-8")
 PY
 echo "benchmark: wrote $OUT (figures in $PLOTS/)"

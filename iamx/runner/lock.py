@@ -45,7 +45,7 @@ class ResultsLock:
             os.close(fd)
             raise ResultsLocked(
                 f"{self.path.parent} is in use by another sweep ({lock_holder(self.path)}); wait "
-                "for it to finish, stop it, or give this one another --results directory"
+                "for it to finish, stop it, or give this one another results directory (--out DIR)"
             ) from None
         # Label the lock for the message above; the lock itself is the flock, not this text.
         label = json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": now_iso()})
