@@ -1002,8 +1002,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--finished-only",
         action="store_true",
-        help="leave out of the tables and figures every run whose log is not finished (still "
-        "training, or cut off), listing them as pending (default: use them, marked partial)",
+        help="leave out of the tables and figures every run not trained to its last step (still "
+        "training, stopped before it, or cut off), listing them as pending (default: use them, "
+        "marked partial)",
     )
     p.add_argument(
         "--retention-floor",

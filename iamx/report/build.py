@@ -367,6 +367,8 @@ def load_runs(
             result.skipped.append((run_id, f"run log {exc}"))
             warn(f"skipping run {run_id!r}: run log {os.fspath(path)!r} {exc}")
             continue
+        if run.metrics.complete and _stopped_short(path.parent):
+            run = dataclasses.replace(run, metrics=dataclasses.replace(run.metrics, stopped=True))
         m = run.metrics
         if not m.complete:
             warn(
@@ -395,12 +397,13 @@ def load_runs(
 
 
 def without_unfinished(loaded: LoadResult) -> LoadResult:
-    """`loaded` with each run whose log is not finished (a sweep's run still training, or one
-    cut off) moved from `runs` to `pending` (`iamx report --finished-only`): a report over a
-    grid that is partly done then shows only what finished, and names the rest as pending,
-    instead of mixing a run's mid-training returns with its seeds' final ones."""
-    done = [r for r in loaded.runs if r.metrics.complete]
-    pending = [r for r in loaded.runs if not r.metrics.complete]
+    """`loaded` with each run that has not trained to its end (`RunMetrics.finished`: a sweep's
+    run still training, one stopped by a signal before its last step, or one cut off) moved
+    from `runs` to `pending` (`iamx report --finished-only`): a report over a grid that is
+    partly done then shows only what finished, and names the rest as pending, instead of mixing
+    a run's mid-training returns with its seeds' final ones."""
+    done = [r for r in loaded.runs if r.metrics.finished]
+    pending = [r for r in loaded.runs if not r.metrics.finished]
     return dataclasses.replace(loaded, runs=done, pending=[*loaded.pending, *pending])
 
 
@@ -408,8 +411,9 @@ def pending_markdown(loaded: LoadResult) -> str:
     """The "Pending runs" list: each run left out by `without_unfinished`, and how far its log
     reaches."""
     lines = [
-        "Left out of every table and figure (`--finished-only`): their logs are not finished "
-        "(still training, or cut off), so their returns are not yet final ones.",
+        "Left out of every table and figure (`--finished-only`): they have not trained to their "
+        "last step (still training, stopped before it, or cut off), so their returns are not yet "
+        "final ones.",
         "",
     ]
     several = len(loaded.folders) > 1
@@ -418,6 +422,22 @@ def pending_markdown(loaded: LoadResult) -> str:
         m = run.metrics
         lines.append(f"- `{name}`: its log reaches step {m.steps:,} of {m.total_steps:,}")
     return "\n".join(lines) + "\n"
+
+
+PROGRESS_NAME = "progress.json"
+"""Written by the trainer (iamx.learn) after every update: its step and the run's total steps;
+read here as plain JSON, and only to tell a run stopped short of its end (`_stopped_short`)."""
+
+
+def _stopped_short(run_dir: Path) -> bool:
+    """True if the trainer's progress.json in `run_dir` puts the run short of its total steps:
+    a run stopped by a signal, whose log closed cleanly mid-run. False where there is none, or
+    it cannot be read: then the log alone decides, as for a log copied out of its folder."""
+    try:
+        data = json.loads((run_dir / PROGRESS_NAME).read_text(encoding="utf-8"))
+        return int(data["step"]) < int(data["total_steps"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 POLICY_NAME = "policy.pt"
@@ -626,9 +646,10 @@ _FIGURE_TITLES = {
 @dataclass(frozen=True)
 class GridProgress:
     """How far a results folder's grid has got, from the sweep's `manifest.json` (whose `runs`
-    name every run of the grid) and the logs read: "finished" is a run whose log is complete
-    (a sweep writes the footer when training ends), "partial" one still training or cut off,
-    "missing" one without a readable log here (not started, or not committed)."""
+    name every run of the grid) and the logs read: "finished" is a run trained to its end
+    (`RunMetrics.finished`), "partial" one whose log stops before it (still training, stopped by
+    a signal, or cut off), "missing" one without a readable log here (not started, or not
+    committed)."""
 
     label: str
     grid: str
@@ -667,8 +688,8 @@ def grid_progress(loaded: LoadResult, on_warning: Warn | None = None) -> list[Gr
         # a copy left out for another folder's is still this folder's run
         held = [*loaded.runs, *loaded.left_out, *loaded.pending]
         runs = {r.run_id: r for r in held if r.source == label}
-        done = tuple(r for r in planned if r in runs and runs[r].metrics.complete)
-        partial = tuple(r for r in planned if r in runs and not runs[r].metrics.complete)
+        done = tuple(r for r in planned if r in runs and runs[r].metrics.finished)
+        partial = tuple(r for r in planned if r in runs and not runs[r].metrics.finished)
         out.append(GridProgress(label, grid, planned, done, partial))
     return out
 
@@ -680,8 +701,9 @@ def grid_progress_markdown(progress: Sequence[GridProgress]) -> str:
     """The "Grid progress" section's table: one row per folder with a manifest."""
     lines = [
         "How much of each folder's grid is in: its sweep's `manifest.json` names every run of "
-        "the grid; finished runs have a complete log, partial ones a log without its end "
-        "(still training, or cut off), missing ones none here (not started, or not committed).",
+        "the grid; finished runs trained to their last step, partial ones have a log that stops "
+        "before it (still training, stopped, or cut off), missing ones none here (not started, "
+        "or not committed).",
         "",
         "| folder | grid | finished | partial | missing | not finished |",
         "|---|---|---:|---:|---:|---|",
@@ -764,7 +786,7 @@ def report_markdown(
         lines += ["## At a glance", "", headline_markdown(metrics, reference=reference)]
         if loaded.duplicates:
             lines += [duplicates_text(loaded), ""]
-    partial = sum(not m.complete for m in metrics)
+    partial = sum(not m.finished for m in metrics)
     where = ""
     if sources is not None:
         where = f", from {len(loaded.folders)} results folders: {_folders_line(loaded)}"
@@ -875,9 +897,9 @@ def build_report(
             maps (`iamx report --reference`); in the CSV, columns `ref_<metric>`.
         prefer: results folders (as given, or by label) whose copy of a run id held by several
             folders is taken (`load_results`, `iamx report --prefer`).
-        finished_only: leave out every run whose log is not finished (still training, or cut
-            off), listing them as pending (`without_unfinished`, `iamx report
-            --finished-only`); by default they are used, marked "(partial)".
+        finished_only: leave out every run not trained to its last step (still training,
+            stopped before it, or cut off), listing them as pending (`without_unfinished`,
+            `iamx report --finished-only`); by default they are used, marked "(partial)".
         retention_floor: the floor MR retention is measured above (`retention.FLOORS`):
             "random" (default), each environment's masked random return, measured here once
             per environment; "worst", the domain's worst run in the report or 0

@@ -585,10 +585,15 @@ class RunMetrics:
         map: the run's environment's name (`EnvInfo.name`: a μRTS map, "Taxi-v4"; the config's
             map for a log from before the environment was recorded), the table's "map".
         steps: the largest global step in the log (episodes and updates); 0 if none.
-        complete: True if the log was finished cleanly; False for a salvaged (partial) log.
+        complete: True if the log was closed cleanly; False for a salvaged (partial) log. A
+            run stopped by a signal closes its log cleanly too (`finished` tells them apart).
         error: the reader's note on where a partial log ends or breaks; None when complete.
         missing_updates: ranges (first, last) of update numbers absent before the log's last
             update (`RunLog.missing_updates`: a run resumed without its log); () when none.
+        stopped: True for a run that a signal stopped before its last step (a sweep stopping,
+            a preempted job): it closes its log cleanly first, so the log is complete, but its
+            returns are mid-training ones and its sweep resumes it. The log cannot tell; the
+            report reads it off the run folder's progress.json (`iamx.report.build`).
         train: metrics of the training episodes.
         mr: metrics of the MR evaluation episodes; None when the log has none.
         paper_compat: True if computed with the reference analysis quirks.
@@ -621,6 +626,12 @@ class RunMetrics:
     valid_mass_joint: tuple[float, float] | None = None
     valid_mass_components: tuple[tuple[int, float], ...] = ()
     missing_updates: tuple[tuple[int, int], ...] = ()
+    stopped: bool = False
+
+    @property
+    def finished(self) -> bool:
+        """Trained to its end: a complete log of a run that was not `stopped` short of it."""
+        return self.complete and not self.stopped
 
     def __post_init__(self) -> None:
         if self.env is None:
@@ -642,6 +653,7 @@ class RunMetrics:
             "seed": self.seed,
             "env": self.env.to_json(),
             "complete": self.complete,
+            "finished": self.finished,
             "missing_updates": [list(gap) for gap in self.missing_updates],
             "steps": self.steps,
             "total_steps": self.total_steps,

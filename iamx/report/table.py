@@ -151,8 +151,9 @@ class Row:
 
     @property
     def partial(self) -> bool:
-        """True if a contributing run's log was salvaged from a truncated or damaged file."""
-        return any(not r.complete for r in self.runs)
+        """True if a contributing run has not trained to its end (a log salvaged from a
+        truncated or damaged file, or a clean one of a run stopped before its last step)."""
+        return any(not r.finished for r in self.runs)
 
     @property
     def kind(self) -> int:
@@ -209,8 +210,8 @@ class EvalRow:
 
     @property
     def partial(self) -> bool:
-        """True if an evaluated run's log was salvaged from a truncated or damaged file."""
-        return any(not r.complete for r in self.evaluated)
+        """True if an evaluated run has not trained to its end (as `Row.partial`)."""
+        return any(not r.finished for r in self.evaluated)
 
     @property
     def stale(self) -> list[tuple[RunMetrics, EvalMetrics]]:
@@ -459,14 +460,14 @@ def _footnotes(rows: Sequence[TableRow]) -> list[str]:
             for row in rows
             if row.partial
             for r in (row.evaluated if isinstance(row, EvalRow) else row.runs)
-            if not r.complete
+            if not r.finished
         }
     )
     if partial:
         lines += [
             "",
-            "† includes partial runs (truncated or damaged logs; metrics use the salvaged "
-            "prefix): " + ", ".join(partial) + ".",
+            "† includes partial runs (stopped before their last step, or truncated or damaged "
+            "logs; metrics use what the log holds): " + ", ".join(partial) + ".",
         ]
     stale = sorted(
         {
@@ -1021,7 +1022,12 @@ def runs_markdown(metrics: Sequence[RunMetrics], sources: Mapping[str, str] | No
 
     body = []
     for r in sorted(metrics, key=key):
-        status = "complete" if r.complete else f"(partial) {r.error}"
+        if not r.complete:
+            status = f"(partial) {r.error}"
+        elif not r.finished:  # a clean log of a run stopped before its last step
+            status = f"stopped at {r.steps / r.total_steps:.0%}"
+        else:
+            status = "complete"
         if r.missing_updates:
             status += f"; {gap_text(r.missing_updates)}"
         body.append(

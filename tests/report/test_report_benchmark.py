@@ -64,6 +64,40 @@ def test_finished_only_leaves_a_runs_mid_training_returns_out_and_names_it(half_
     assert "## Pending runs" not in used
 
 
+def test_a_run_stopped_before_its_last_step_is_not_finished(tmp_path):
+    """A signal (a sweep stopping at the end of a session) closes the log cleanly mid-run: the
+    log is complete, the run is not (its trainer's progress.json says so), and its
+    mid-training returns are left out as pending."""
+    root = tmp_path / "bench-taxi"
+    gym_run(root, "on-piam", 1, [8.0] * 6)
+    (root / "on-piam__Taxi-v4__s1" / "progress.json").write_text(
+        json.dumps({"step": 600, "update": 6, "total_steps": 600})
+    )
+    log, _ = write_run(
+        root,
+        "on-piam__Taxi-v4__s2",
+        series_messages([-200.0] * 6, (), fmt="gymnasium"),
+        algo="on-piam",
+        map_name="Taxi-v4",
+        seed=2,
+        total_steps=1200,  # stopped at 600: half way
+        env=TAXI_ENV,
+    )
+    (log.parent / "progress.json").write_text(
+        json.dumps({"step": 600, "update": 6, "total_steps": 1200})
+    )
+    manifest(root, [f"on-piam__Taxi-v4__s{s}" for s in (1, 2)])
+    stopped = next(r.metrics for r in load_runs(root, on_warning=None).runs if r.metrics.seed == 2)
+    assert stopped.complete and not stopped.finished
+    md = build_report(root, on_warning=None, finished_only=True)
+    assert cells(md)["on-piam", "Taxi-v4"]["r_episode"] == "8.00 (1)"
+    assert "- `on-piam__Taxi-v4__s2`: its log reaches step 600 of 1,200" in md
+    assert "| `bench-taxi` | bench-taxi | 1 of 2 | 1 | 0 |" in section(md, "Grid progress")
+    used = build_report(root, on_warning=None)  # used by default, and marked
+    assert "† includes partial runs" in used and "on-piam__Taxi-v4__s2" in section(used, "Table 2")
+    assert "stopped at 50%" in section(used, "Runs")
+
+
 def test_finished_only_from_the_command_line(half_done, tmp_path, capsys):
     out = tmp_path / "R.md"
     argv = ["report", str(half_done), "--finished-only", "--out", str(out)]

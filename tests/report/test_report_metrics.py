@@ -77,12 +77,14 @@ def test_to_json_shape(log):
         "seed",
         "env",
         "complete",
+        "finished",
         "missing_updates",
         "valid_mass",
         "valid_mass_joint",
         "valid_mass_components",
     }
     assert data["missing_updates"] == []  # written in one go
+    assert data["complete"] and data["finished"]  # a log alone: complete is finished
     assert data["valid_mass"] is None  # this log's updates predate it
     assert data["valid_mass_joint"] is None and data["valid_mass_components"] is None
     assert set(data["train"]) == {
