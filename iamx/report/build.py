@@ -4,8 +4,9 @@ and plots.
 A results directory holds one directory per run, `<results_dir>/<run_id>/run.mcap`. Runs are
 read in sorted run-id order, folder after folder. A log that cannot be read at all (not MCAP,
 unreadable, no usable config) is skipped with a warning; a truncated or damaged log is used for
-what the salvaging reader recovers and marked "(partial)". The report reads logs only: it never
-imports training code.
+what the salvaging reader recovers and marked "(partial)". The report reads the logs and, beside
+them, only plain files a sweep and its trainer write (manifest.json, progress.json, whether
+policy.pt is there): it never imports training code.
 
 Several results folders (e.g. one per map: `results/paper-4x4 results/paper-10x10`) make one
 report: one Table 2 over all their maps, one CSV with a column naming each run's folder, and
