@@ -77,14 +77,10 @@ case "${1:-}" in
     ;;
 esac
 
-candidates=()
-for name in "${grids[@]}"; do
-  candidates+=("results/$name")
-done
-
 folders=()
 left=()
-for dir in "${candidates[@]}"; do
+for name in "${grids[@]}"; do
+  dir=results/$name
   if [[ ! -d $dir ]]; then
     left+=("\`${dir#results/}\` (no folder yet)")
   elif ! compgen -G "$dir/*/run.mcap" >/dev/null; then

@@ -62,6 +62,7 @@ from iamx.learn.variants import (
     sample_actions,
 )
 from iamx.runlog import Channel, RunLogWriter
+from iamx.runlog.progress import PROGRESS_FILE
 
 #: Entropy coefficient for environments the study gives none for (CleanRL's PPO default).
 DEFAULT_ENT_COEF = 0.01
@@ -771,9 +772,9 @@ class Trainer:
             "sps": sps,
             "resumed_from": self._resumed_from,
         }
-        tmp = self.out_dir / "progress.json.tmp"
+        tmp = self.out_dir / f"{PROGRESS_FILE}.tmp"
         tmp.write_text(json.dumps(progress))
-        os.replace(tmp, self.out_dir / "progress.json")
+        os.replace(tmp, self.out_dir / PROGRESS_FILE)
 
     def _ppo_epochs(
         self,

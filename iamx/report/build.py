@@ -59,6 +59,7 @@ from iamx.report.table import (
     table2_markdown,
 )
 from iamx.runlog import RunLog, RunLogFileError, read_run_log
+from iamx.runlog.progress import read_progress
 
 RUN_LOG_NAME = "run.mcap"
 
@@ -425,20 +426,12 @@ def pending_markdown(loaded: LoadResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-PROGRESS_NAME = "progress.json"
-"""Written by the trainer (iamx.learn) after every update: its step and the run's total steps;
-read here as plain JSON, and only to tell a run stopped short of its end (`_stopped_short`)."""
-
-
 def _stopped_short(run_dir: Path) -> bool:
     """True if the trainer's progress.json in `run_dir` puts the run short of its total steps:
     a run stopped by a signal, whose log closed cleanly mid-run. False where there is none, or
     it cannot be read: then the log alone decides, as for a log copied out of its folder."""
-    try:
-        data = json.loads((run_dir / PROGRESS_NAME).read_text(encoding="utf-8"))
-        return int(data["step"]) < int(data["total_steps"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
+    progress = read_progress(run_dir)
+    return progress is not None and progress.step < progress.total_steps
 
 
 POLICY_NAME = "policy.pt"

@@ -365,7 +365,8 @@ def _hidden_axis(ax: Any, hidden: Sequence[float]) -> None:
     """x limits around the marks, with ticks at 1%, 10%, 50%, 90%, 99%, ... labelled as the
     hidden fraction itself."""
     x, at = log_odds(hidden), log_odds(HIDDEN_TICKS)
-    lo, hi = min(x.min(), -math.log10(9)) - 0.3, max(x.max(), math.log10(9)) + 0.3  # 10%, 90%
+    ten, ninety = log_odds([0.1, 0.9])  # the axis spans at least 10% to 90%
+    lo, hi = min(x.min(), ten) - 0.3, max(x.max(), ninety) + 0.3
     shown = (at >= lo) & (at <= hi)
     ax.set_xticks(
         at[shown], [f"{t * 100:g}%" for t, s in zip(HIDDEN_TICKS, shown, strict=True) if s]

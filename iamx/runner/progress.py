@@ -11,46 +11,16 @@ seconds a plain-text status of the same content, so that a sweep left running fo
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from pathlib import Path
 from typing import TextIO
 
 from tqdm import tqdm
 
+from iamx.runlog.progress import RunProgress, read_progress
+
 __all__ = ["RunProgress", "SweepDisplay", "format_duration", "read_progress"]
-
-
-@dataclass(frozen=True)
-class RunProgress:
-    """A run's ``progress.json``, written by the trainer after every update."""
-
-    step: int
-    update: int
-    total_steps: int
-    recent_return: float | None
-    sps: float
-    resumed_from: int | None = None
-    """Global step the training process writing it resumed from; None if it started at 0."""
-
-
-def read_progress(run_dir: Path) -> RunProgress | None:
-    """The run's last progress report, or None before its first update (or if unreadable)."""
-    try:
-        data = json.loads((run_dir / "progress.json").read_text())
-        return RunProgress(
-            int(data["step"]),
-            int(data["update"]),
-            int(data["total_steps"]),
-            None if data.get("recent_return") is None else float(data["recent_return"]),
-            float(data.get("sps") or 0.0),
-            None if data.get("resumed_from") is None else int(data["resumed_from"]),
-        )
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
 
 
 def format_duration(seconds: float, *, to_the_minute: bool = False) -> str:
