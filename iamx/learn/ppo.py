@@ -46,6 +46,7 @@ from iamx.learn.losses import policy_loss, value_loss
 from iamx.learn.mlp import MLPActorCritic
 from iamx.learn.networks import ActorCritic, PolicyNet, make_networks
 from iamx.learn.normalizer import ObsNormalizer
+from iamx.learn.optim import adam, load_adam_state
 from iamx.learn.padded import (
     LOG_PAPER_SCALE,
     PaddedLayout,
@@ -246,8 +247,7 @@ class Trainer:
             self.model = self.model.to(memory_format=torch.channels_last)
         groups = self.model.parameter_groups()
         self.optimizers = {
-            name: torch.optim.Adam(params, lr=cfg.learning_rate, eps=1e-8)
-            for name, params in groups.items()
+            name: adam(params, lr=cfg.learning_rate, eps=1e-8) for name, params in groups.items()
         }
         self.param_groups = groups
         self.normalizer = ObsNormalizer(desc.obs_shape) if cfg.norm_obs else None
@@ -968,7 +968,7 @@ class Trainer:
         self.update = int(state["update"])
         self.model.load_state_dict(state["model"])
         for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+            load_adam_state(o, state["optimizers"][k])
         if self.normalizer is not None:
             self.normalizer.load_state_dict(state["normalizer"])
         self.tracker.load_state_dict(state["tracker"])

@@ -59,6 +59,7 @@ from iamx.learn.dqn.targets import (
 )
 from iamx.learn.dqn.variants import DQNVariant, get_dqn_variant
 from iamx.learn.normalizer import ObsNormalizer
+from iamx.learn.optim import adam, load_adam_state
 from iamx.learn.padded import PaddedLayout
 from iamx.learn.ppo import DONE, POLICY_FORMAT, Trainer
 from iamx.runlog import Channel, RunLogWriter
@@ -129,14 +130,12 @@ class DQNTrainer(Trainer):
             self.model = self.model.to(memory_format=torch.channels_last)
             self.target = self.target.to(memory_format=torch.channels_last)
         self.param_groups = {"q": self.model.q_parameters()}
-        self.optimizers = {"q": torch.optim.Adam(self.param_groups["q"], lr=cfg.learning_rate)}
+        self.optimizers = {"q": adam(self.param_groups["q"], lr=cfg.learning_rate)}
         if self.model.validity is not None:
             # its own optimiser, out of the Q group's gradient clipping, so that the Q-values
             # train exactly as without it
             self.param_groups["validity"] = list(self.model.validity.parameters())
-            self.optimizers["validity"] = torch.optim.Adam(
-                self.param_groups["validity"], lr=cfg.learning_rate
-            )
+            self.optimizers["validity"] = adam(self.param_groups["validity"], lr=cfg.learning_rate)
         self.normalizer = ObsNormalizer(desc.obs_shape) if cfg.norm_obs else None
         self.layout = PaddedLayout(self.nvec, self.device)
 
@@ -554,7 +553,7 @@ class DQNTrainer(Trainer):
         self.model.load_state_dict(state["model"])
         self.target.load_state_dict(state["target"])
         for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+            load_adam_state(o, state["optimizers"][k])
         if self.normalizer is not None:
             self.normalizer.load_state_dict(state["normalizer"])
         self.tracker.load_state_dict(state["tracker"])
