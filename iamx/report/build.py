@@ -942,6 +942,7 @@ def build_report(
         )
         # a census (and the random floor's play) per env: only where the figure is drawn, its
         # numbers then tabled too
+        from iamx.report.claims import claims_markdown
         from iamx.report.retention import (
             HiddenFractions,
             RandomReturns,
@@ -962,6 +963,9 @@ def build_report(
             kept = retention_markdown(measured.points, retention_floor, measured.at_floor)
             if kept:
                 hidden += "\n## MR retention per environment\n\n" + kept
+            claims = claims_markdown(metrics, measured.points, fractions)
+            if claims:
+                hidden += "\n## Claims per environment\n\n" + claims
     if fmt == "csv":
         text = runs_csv([r.metrics for r in loaded.runs], loaded.sources, reference=published)
     else:
