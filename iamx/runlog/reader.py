@@ -40,10 +40,9 @@ from mcap.records import (
     Footer,
     Header,
     Message,
-    MessageIndex,
     Schema,
 )
-from mcap.stream_reader import breakup_chunk
+from mcap.stream_reader import get_chunk_data_stream
 
 from iamx.runlog.errors import RunLogFileError
 from iamx.runlog.schemas import MESSAGE_ENCODING, Channel
@@ -68,6 +67,15 @@ _SUMMARY_OPCODES = frozenset(
     }
 )
 _DEFINITIONS = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: McapChannel.read}
+# The records a report reads by the hundred thousand, unpacked by struct rather than field by
+# field through mcap's stream (the same fields, 3-4x faster; mcap's reader stays the reference
+# for the rest): a Chunk's fixed fields up to its compression name's length, a Message's header
+# (channel id, sequence, log time, publish time) and a MessageIndex's (channel id, byte length)
+# and its (log time, offset) pairs.
+_CHUNK_HEAD = struct.Struct("<QQQII")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_INDEX_HEAD = struct.Struct("<HI")
+_U64 = struct.Struct("<Q")
 
 
 @dataclass(frozen=True)
@@ -300,17 +308,17 @@ class _Scan:
         if self.summary_begin is not None:
             return self.summary_record(opcode, pos, body, end)
         if opcode == Opcode.CHUNK:
-            self.chunk(_read_exactly(Chunk.read, body))
+            self.chunk(_chunk(body))
         elif opcode == Opcode.MESSAGE_INDEX:
-            index = _read_exactly(MessageIndex.read, body)
-            times = [log_time for log_time, _offset in index.records]
-            if after_chunk is None or after_chunk.get(index.channel_id) != times:
+            channel_id, times = _index_times(body)
+            if after_chunk is None or after_chunk.get(channel_id) != times:
                 raise _Damage("does not index the messages of the chunk before it")
             self.last_chunk = after_chunk  # one index per channel of that chunk may follow
         elif opcode == Opcode.MESSAGE:
             # An unchunked message (not written by iamx): only its JSON vouches for it.
             self.all_crc_checked = False
-            self.messages.append(self.decode(Message.read(_stream(body), len(body))))
+            message = Message.read(_stream(body), len(body))
+            self.messages.append(self.decode(message.channel_id, message.log_time, message.data))
         elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL):
             self.define(_read_exactly(_DEFINITIONS[opcode], body))
         elif opcode == Opcode.DATA_END:
@@ -362,12 +370,27 @@ class _Scan:
             raise _Damage(f"uncompressed_size {chunk.uncompressed_size} != {len(chunk.data)}")
         decoded: list[LogMessage] = []
         times: dict[int, list[int]] = {}
-        for inner in breakup_chunk(chunk, validate_crc=True):
-            if isinstance(inner, Message):
-                decoded.append(self.decode(inner))
-                times.setdefault(inner.channel_id, []).append(inner.log_time)
-            else:
-                self.define(inner)
+        stream, size = get_chunk_data_stream(chunk, validate_crc=True)  # mcap's decompression
+        data = stream.read(size)
+        pos = 0
+        while pos < size:
+            if size - pos < _RECORD_HEADER.size:
+                raise _Damage(f"its records end inside a record header at byte {pos} of {size}")
+            opcode, length = _RECORD_HEADER.unpack_from(data, pos)
+            start = pos + _RECORD_HEADER.size
+            pos = start + length
+            if pos > size:
+                raise _Damage(f"a record inside it needs {length} bytes, {size - start} are left")
+            if opcode == Opcode.MESSAGE:
+                if length < _MESSAGE_HEAD.size:
+                    raise _Damage(f"a message record of {length} bytes, short of its header")
+                channel_id, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(data, start)
+                payload = data[start + _MESSAGE_HEAD.size : pos]
+                decoded.append(self.decode(channel_id, log_time, payload))
+                times.setdefault(channel_id, []).append(log_time)
+            elif opcode in _DEFINITIONS:
+                self.define(_read_exactly(_DEFINITIONS[opcode], data[start:pos]))
+            # any other record inside a chunk is skipped, as mcap's reader does
         if decoded:
             all_times = [t for ts in times.values() for t in ts]
             if (chunk.message_start_time, chunk.message_end_time) != (
@@ -392,16 +415,61 @@ class _Scan:
         if previous != record:
             raise _Damage(f"redefines {type(record).__name__} id {record.id} differently")
 
-    def decode(self, message: Message) -> LogMessage:
-        channel = self.channels.get(message.channel_id)
+    def decode(self, channel_id: int, log_time: int, payload: bytes) -> LogMessage:
+        channel = self.channels.get(channel_id)
         if channel is None:
-            raise _Damage(f"message on channel id {message.channel_id}, which was never defined")
+            raise _Damage(f"message on channel id {channel_id}, which was never defined")
         if channel.message_encoding != MESSAGE_ENCODING:
             raise _Damage(f"message encoding {channel.message_encoding!r}, expected 'json'")
-        data = json.loads(message.data)
+        # MCAP's json encoding is UTF-8; decoding first spares json.loads its encoding sniff
+        data = json.loads(payload.decode("utf-8"))
         if not isinstance(data, dict):
             raise _Damage(f"message on {channel.topic} is not a JSON object")
-        return LogMessage(channel.topic, message.log_time, data)
+        return LogMessage(channel.topic, log_time, data)
+
+
+def _need(body: bytes, at: int, size: int) -> None:
+    """_Damage unless `body` holds `size` bytes from `at` (what _ExactStream checks)."""
+    if at + size > len(body):
+        left = max(0, len(body) - at)
+        raise _Damage(f"a field needs {size} bytes, only {left} are left in the record")
+
+
+def _chunk(body: bytes) -> Chunk:
+    """A Chunk record's body, as mcap's `Chunk.read` parses it, all of it consumed."""
+    _need(body, 0, _CHUNK_HEAD.size)
+    start, end, size, crc, name_length = _CHUNK_HEAD.unpack_from(body)
+    at = _CHUNK_HEAD.size
+    _need(body, at, name_length)
+    compression = str(body[at : at + name_length], "utf-8")
+    at += name_length
+    _need(body, at, _U64.size)
+    (data_length,) = _U64.unpack_from(body, at)
+    at += _U64.size
+    _need(body, at, data_length)
+    if at + data_length != len(body):
+        raise _Damage(f"its fields take {at + data_length} of its {len(body)} bytes")
+    return Chunk(
+        compression=compression,
+        data=body[at:],
+        message_end_time=end,
+        message_start_time=start,
+        uncompressed_crc=crc,
+        uncompressed_size=size,
+    )
+
+
+def _index_times(body: bytes) -> tuple[int, list[int]]:
+    """A MessageIndex record's channel id and the log times of its entries, as mcap's
+    `MessageIndex.read` parses it, all of it consumed."""
+    _need(body, 0, _INDEX_HEAD.size)
+    channel_id, length = _INDEX_HEAD.unpack_from(body)
+    at = _INDEX_HEAD.size
+    _need(body, at, length + (-length) % 16)  # mcap reads whole (time, offset) pairs
+    end = at + length + (-length) % 16
+    if end != len(body):
+        raise _Damage(f"its fields take {end} of its {len(body)} bytes")
+    return channel_id, [t for t, _offset in struct.iter_unpack("<QQ", body[at:end])]
 
 
 def _read_exactly(read: Any, body: bytes) -> Any:

@@ -174,3 +174,31 @@ def test_reads_an_unchunked_mcap_written_by_another_tool(tmp_path):
     blob = path.read_bytes()
     log, got = _read_bytes(tmp_path / "cut.mcap", blob[: len(blob) // 2])
     assert not log.complete and got == [("/update", {"step": i}) for i in range(len(got))]
+
+
+@pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.ZSTD])
+def test_chunks_without_a_crc_are_checked_record_by_record(tmp_path, compression):
+    # Another tool's chunks with their CRCs off: only the records' own structure vouches for
+    # them, so a message length that overruns its chunk must stop the read at that chunk.
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=64, compression=compression, enable_crcs=False)
+        writer.start()
+        schema = writer.register_schema("x", "jsonschema", b"{}")
+        channel = writer.register_channel("/update", "json", schema)
+        for i in range(6):
+            writer.add_message(channel, log_time=i, data=b'{"step": %d}' % i, publish_time=i)
+        writer.finish()
+    log = read_run_log(path)
+    assert log.complete and [u["step"] for u in log.updates] == list(range(6))
+    if compression != CompressionType.NONE:
+        return  # the damage below is written into an uncompressed chunk's bytes
+    blob = bytearray(path.read_bytes())
+    payload = b'{"step": 3}'
+    at = blob.index(payload)
+    # the message record's 8-byte length sits 22 + 8 bytes before its payload
+    struct.pack_into("<Q", blob, at - 22 - 8, 10_000)
+    log, got = _read_bytes(tmp_path / "bad.mcap", bytes(blob))
+    assert not log.complete and "damaged CHUNK record" in log.error
+    assert "a record inside it needs 10000 bytes" in log.error
+    assert [d["step"] for _topic, d in got] == list(range(len(got))) and len(got) < 4
