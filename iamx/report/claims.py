@@ -28,6 +28,10 @@ masked random play has no retention (no share to keep: "nothing to keep"); one w
 "not run". "As the invalid space grows" is the hidden fraction's column beside the verdicts,
 not a verdict of one environment. An interval over fewer than 4 runs spans little more than
 their values, so a verdict resting on one is marked provisional (†).
+
+The benchmark asks the first two claims' questions of its other learners too (`LEARNERS`, a
+second table): whether sb3-contrib's MaskablePPO and masked DQN collapse as on-piam does, and
+whether dqn-mask-elim's learnt mask keeps the return as off-piam does, by the same rules.
 """
 
 from __future__ import annotations
@@ -40,7 +44,16 @@ from iamx.report.metrics import RunMetrics
 from iamx.report.retention import RetentionPoint
 from iamx.report.stats import Interval, iqm_ci
 
-__all__ = ["CLAIMS", "KEEP", "SEEDS", "Verdict", "claims_markdown", "judge_claims"]
+__all__ = [
+    "CLAIMS",
+    "KEEP",
+    "LEARNERS",
+    "SEEDS",
+    "Verdict",
+    "claims_markdown",
+    "judge_claims",
+    "judge_learners",
+]
 
 KEEP = 0.5
 """The share of the trained return (above masked random play) that divides "collapses" from
@@ -50,6 +63,13 @@ SEEDS = 4
 
 ON, OFF, CO = "on-piam", "off-piam", "co-iam"
 MASKED = (ON, OFF, CO)
+LEARNERS = (
+    ("sb3-maskable-ppo", False, "MaskablePPO collapses"),
+    ("dqn-mask", False, "masked DQN collapses"),
+    ("dqn-mask-elim", True, "the eliminator keeps"),
+)
+"""The other learners asked claims 1 and 2's question: (algorithm, the claim is that it keeps,
+the column's name)."""
 CLAIMS = (
     "on-policy collapses",
     "off-policy keeps",
@@ -147,24 +167,34 @@ def _behind(trained: dict[str, Interval]) -> Verdict:
     return Verdict(verdict, f"{p_algo} {_text(p)} vs {m_algo} {_text(m)}", _few(p, m))
 
 
+def _intervals(
+    metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]
+) -> dict[str, tuple[dict[str, Interval], dict[str, Interval]]]:
+    """Per environment: each algorithm's trained-return interval and its retention interval."""
+    returns: dict[str, dict[str, list[float]]] = {}
+    for m in metrics:
+        if m.train.r_episode is not None:
+            returns.setdefault(m.map, {}).setdefault(m.algo, []).append(float(m.train.r_episode))
+    shares: dict[str, dict[str, list[float]]] = {}
+    for p in points:
+        shares.setdefault(p.env, {}).setdefault(p.algo, []).append(p.retention)
+    return {
+        env: (
+            {a: iqm_ci([v]) for a, v in by_algo.items()},
+            {a: iqm_ci([v]) for a, v in shares.get(env, {}).items()},
+        )
+        for env, by_algo in returns.items()
+    }
+
+
 def judge_claims(
     metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]
 ) -> dict[str, tuple[Verdict, ...]]:
-    """Per environment of `metrics`, the verdict on each of `CLAIMS` (module docstring), from
-    the runs' trained returns and their retention marks `points` (`measure_retention`)."""
+    """Per environment of `metrics` with a study variant, the verdict on each of `CLAIMS`
+    (module docstring), from the runs' trained returns and their retention marks `points`
+    (`measure_retention`)."""
     out: dict[str, tuple[Verdict, ...]] = {}
-    envs = sorted({m.map for m in metrics})
-    for env in envs:
-        returns: dict[str, list[float]] = {}
-        for m in metrics:
-            if m.map == env and m.train.r_episode is not None:
-                returns.setdefault(m.algo, []).append(float(m.train.r_episode))
-        shares: dict[str, list[float]] = {}
-        for p in points:
-            if p.env == env:
-                shares.setdefault(p.algo, []).append(p.retention)
-        trained = {a: iqm_ci([v]) for a, v in returns.items()}
-        kept = {a: iqm_ci([v]) for a, v in shares.items()}
+    for env, (trained, kept) in _intervals(metrics, points).items():
         if not any(a in MASKED or a.startswith("penalty-") for a in trained):
             continue  # no study variant here (a value-based grid alone): nothing to judge
         out[env] = (
@@ -176,38 +206,82 @@ def judge_claims(
     return out
 
 
-def claims_markdown(
+def judge_learners(
+    metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]
+) -> dict[str, tuple[Verdict, ...]]:
+    """Per environment with one of `LEARNERS`, claims 1 and 2's rule asked of it: whether the
+    field's masked PPO and masked DQN collapse as on-piam does, and whether the learnt
+    eliminator keeps its return as off-piam does."""
+    out: dict[str, tuple[Verdict, ...]] = {}
+    for env, (trained, kept) in _intervals(metrics, points).items():
+        if any(algo in trained for algo, _keeps, _name in LEARNERS):
+            out[env] = tuple(_share(a, kept, trained, keeps=k) for a, k, _name in LEARNERS)
+    return out
+
+
+def _rows(
+    verdicts: dict[str, tuple[Verdict, ...]],
     metrics: Sequence[RunMetrics],
-    points: Sequence[RetentionPoint],
     hidden: Callable[[str], float | None],
-) -> str:
-    """The report's "Claims per environment" table (module docstring), in Table 2's order with
-    each environment's hidden fraction as `hidden` measured it; "" with nothing to judge."""
+) -> list[str]:
     from iamx.report.table import map_sort_key
 
-    verdicts = judge_claims(metrics, points)
-    if not verdicts:
-        return ""
     sources = {m.map: m.env.source or m.map for m in metrics}
     rows = []
     for env in sorted(verdicts, key=map_sort_key):
         fraction = hidden(sources[env])
         shown = "–" if fraction is None else format_hidden(fraction)
         rows.append(f"| {env} | {shown} | " + " | ".join(v.cell() for v in verdicts[env]) + " |")
-    caption = (
-        "**Claims per environment**: the study's four claims judged by one rule "
-        "(`iamx.report.claims`) on the IQMs and 95% bootstrap intervals above. Claims 1-3 read "
-        "MR retention (the table above): on-policy masking (on-piam) collapses when its "
-        f"interval lies below {KEEP:.2f} (less than half the trained return kept), off-policy "
-        f"masking (off-piam) keeps its return when its interval lies at or above {KEEP:.2f}, "
-        "and co-iam sits between when its interval lies above on-piam's and not above "
-        "off-piam's (it fails when it collapses with on-piam, or keeps more than off-piam). "
-        "Claim 4 reads trained returns: the best penalty variant falls behind when its "
-        "interval lies below the best masked PPO variant's, and fails when its IQM reaches "
-        "that variant's. Anything else cannot be told at these runs; a variant whose runs all "
-        "trained at or below masked random play has nothing to keep. The number in "
-        f"parentheses is the runs; † marks a verdict resting on fewer than {SEEDS}."
-    )
-    header = ["environment", "hidden (joint)", *(f"{i}. {c}" for i, c in enumerate(CLAIMS, 1))]
-    table = ["| " + " | ".join(header) + " |", "|---|---:|" + "---|" * len(CLAIMS), *rows]
-    return "\n".join([caption, "", *table]) + "\n"
+    return rows
+
+
+def _table(columns: Sequence[str], rows: list[str]) -> list[str]:
+    header = ["environment", "hidden (joint)", *columns]
+    return ["| " + " | ".join(header) + " |", "|---|---:|" + "---|" * len(columns), *rows]
+
+
+def claims_markdown(
+    metrics: Sequence[RunMetrics],
+    points: Sequence[RetentionPoint],
+    hidden: Callable[[str], float | None],
+) -> str:
+    """The report's "Claims per environment" section (module docstring): the study's claims,
+    then the same rule asked of the other learners, in Table 2's order with each environment's
+    hidden fraction as `hidden` measured it; "" with nothing to judge."""
+    study, others = judge_claims(metrics, points), judge_learners(metrics, points)
+    if not study and not others:
+        return ""
+    parts = []
+    if study:
+        caption = (
+            "**Claims per environment**: the study's four claims judged by one rule "
+            "(`iamx.report.claims`) on the IQMs and 95% bootstrap intervals above. Claims 1-3 "
+            "read MR retention (the table above): on-policy masking (on-piam) collapses when its "
+            f"interval lies below {KEEP:.2f} (less than half the trained return kept), "
+            f"off-policy masking (off-piam) keeps its return when its interval lies at or above "
+            f"{KEEP:.2f}, and co-iam sits between when its interval lies above on-piam's and not "
+            "above off-piam's (it fails when it collapses with on-piam, or keeps more than "
+            "off-piam). Claim 4 reads trained returns: the best penalty variant falls behind "
+            "when its interval lies below the best masked PPO variant's, and fails when its IQM "
+            "reaches that variant's. Anything else cannot be told at these runs; a variant "
+            "whose runs all trained at or below masked random play has nothing to keep. The "
+            f"number in parentheses is the runs; † marks a verdict resting on fewer than {SEEDS}."
+        )
+        columns = [f"{i}. {c}" for i, c in enumerate(CLAIMS, 1)]
+        parts += [caption, "", *_table(columns, _rows(study, metrics, hidden))]
+    if others:
+        caption = (
+            "**The same rule asked of the other learners**: whether sb3-contrib's MaskablePPO "
+            "and masked DQN (dqn-mask) collapse with their masks removed as on-piam does "
+            "(claim 1's rule), and whether dqn-mask-elim, which learns the mask in a network of "
+            "its own and plays unmasked over what it predicts valid, keeps its return as "
+            "off-piam does (claim 2's)."
+        )
+        columns = [name for _algo, _keeps, name in LEARNERS]
+        parts += [
+            *([""] if parts else []),
+            caption,
+            "",
+            *_table(columns, _rows(others, metrics, hidden)),
+        ]
+    return "\n".join(parts) + "\n"

@@ -5,7 +5,7 @@ import pytest
 
 import iamx.report.retention as retention
 from iamx.report import build_report
-from iamx.report.claims import claims_markdown, judge_claims
+from iamx.report.claims import claims_markdown, judge_claims, judge_learners
 from iamx.report.retention import measure_retention
 from tests.report.conftest import microrts_env
 from tests.report.test_report_table import cells
@@ -88,10 +88,11 @@ def test_no_share_to_keep_few_runs_and_absent_variants_say_so(tmp_path):
 def test_an_environment_without_a_study_variant_is_not_judged(tmp_path):
     root = tmp_path / "results"
     root.mkdir()
-    seeds(root, "dqn-mask", microrts_env("4x4"), [40, 40, 40, 40], [0, 0, 0, 0])
+    seeds(root, "dqn-none", microrts_env("4x4"), [40, 40, 40, 40], None)
     ms = metrics(root)
-    assert judge_claims(ms, measure_retention(ms, HIDDEN.get, random=RANDOM.get).points) == {}
-    assert claims_markdown(ms, [], HIDDEN.get) == ""
+    points = measure_retention(ms, HIDDEN.get, random=RANDOM.get).points
+    assert judge_claims(ms, points) == {} and judge_learners(ms, points) == {}
+    assert claims_markdown(ms, points, HIDDEN.get) == ""
 
 
 def test_the_report_prints_the_verdicts_after_the_retention_table(study, tmp_path, monkeypatch):
@@ -105,3 +106,20 @@ def test_the_report_prints_the_verdicts_after_the_retention_table(study, tmp_pat
     order = [md.index(f"## {s}") for s in ("MR retention per environment", "Claims per environment",
                                            "Learning curves")]  # fmt: skip
     assert order == sorted(order)
+
+
+def test_the_other_learners_are_asked_claims_one_and_two(tmp_path, monkeypatch):
+    root = tmp_path / "results"
+    root.mkdir()
+    mr4 = microrts_env("4x4")
+    seeds(root, "dqn-mask", mr4, [40, 40, 40, 40], [0, 1, 1, 2])
+    seeds(root, "dqn-mask-elim", mr4, [40, 40, 40, 40], [36, 38, 38, 40])
+    ms = metrics(root)
+    points = measure_retention(ms, HIDDEN.get, random=RANDOM.get).points
+    assert judge_claims(ms, points) == {}  # no study variant: no row of the study's table
+    sb3, dqn, elim = judge_learners(ms, points)["4x4"]
+    assert (sb3.verdict, dqn.verdict, elim.verdict) == ("not run", "holds", "holds")
+    md = claims_markdown(ms, points, HIDDEN.get)
+    assert "**Claims per environment**" not in md
+    row = cells("## C\n\n" + md, "C")["4x4", "80.0%"]
+    assert row["the eliminator keeps"] == "**holds**: 0.95 [0.90, 1.00] (4)"
