@@ -747,6 +747,7 @@ def report_markdown(
     notes: Notes | None = None,
     reference: Reference | None = None,
     hidden: str | None = None,
+    claims: str | None = None,
 ) -> str:
     """The markdown report of `loaded`: the `command` that made it, the headline (returns per
     map and variant, `headline_markdown`, with the line on runs taken from one of several
@@ -759,8 +760,9 @@ def report_markdown(
     With `reference` (published values, `read_reference`) the headline, Table 2 and Table 2
     across maps set them beside iamx's. Over several results folders the run list has a column
     naming each run's folder. `hidden`: the hidden-fraction table (`retention.hidden_markdown`),
-    placed after the IQM tables. Runs `loaded.pending` holds (`without_unfinished`) are listed
-    under "Pending runs", after the grid progress.
+    placed after the IQM tables; `claims`: the study's claims judged per environment
+    (`claims.claims_markdown`), placed after the headline. Runs `loaded.pending` holds
+    (`without_unfinished`) are listed under "Pending runs", after the grid progress.
     """
     normalize = check_normalize(normalize)
     metrics = [r.metrics for r in loaded.runs]
@@ -780,6 +782,8 @@ def report_markdown(
         lines += ["## At a glance", "", headline_markdown(metrics, reference=reference)]
         if loaded.duplicates:
             lines += [duplicates_text(loaded), ""]
+        if claims:  # the question a cross-domain report answers, before the tables behind it
+            lines += ["## Claims per environment", "", claims]
     partial = sum(not m.finished for m in metrics)
     where = ""
     if sources is not None:
@@ -932,7 +936,7 @@ def build_report(
     if plots_dir is None and fmt == "md" and out is not None:
         plots_dir = out.parent
     plots = []
-    hidden = None
+    hidden = claims = None
     if plots_dir is not None:
         plots = write_plots(
             [r.curves for r in loaded.runs],
@@ -963,9 +967,7 @@ def build_report(
             kept = retention_markdown(measured.points, retention_floor, measured.at_floor)
             if kept:
                 hidden += "\n## MR retention per environment\n\n" + kept
-            claims = claims_markdown(metrics, measured.points, fractions)
-            if claims:
-                hidden += "\n## Claims per environment\n\n" + claims
+            claims = claims_markdown(metrics, measured.points, fractions) or None
     if fmt == "csv":
         text = runs_csv([r.metrics for r in loaded.runs], loaded.sources, reference=published)
     else:
@@ -981,6 +983,7 @@ def build_report(
             notes=read,
             reference=published,
             hidden=hidden,
+            claims=claims,
         )
     if out is not None:
         write_text_atomic(out, text)

@@ -255,8 +255,9 @@ def claims_markdown(
     if study:
         caption = (
             "**Claims per environment**: the study's four claims judged by one rule "
-            "(`iamx.report.claims`) on the IQMs and 95% bootstrap intervals above. Claims 1-3 "
-            "read MR retention (the table above): on-policy masking (on-piam) collapses when its "
+            "(`iamx.report.claims`) on IQMs over seeds with their 95% bootstrap intervals. "
+            'Claims 1-3 read MR retention ("MR retention per environment", below): on-policy '
+            "masking (on-piam) collapses when its "
             f"interval lies below {KEEP:.2f} (less than half the trained return kept), "
             f"off-policy masking (off-piam) keeps its return when its interval lies at or above "
             f"{KEEP:.2f}, and co-iam sits between when its interval lies above on-piam's and not "

@@ -95,7 +95,7 @@ def test_an_environment_without_a_study_variant_is_not_judged(tmp_path):
     assert claims_markdown(ms, points, HIDDEN.get) == ""
 
 
-def test_the_report_prints_the_verdicts_after_the_retention_table(study, tmp_path, monkeypatch):
+def test_the_report_prints_the_verdicts_after_its_headline(study, tmp_path, monkeypatch):
     monkeypatch.setattr(retention, "_census_joint", HIDDEN.__getitem__)
     monkeypatch.setattr(retention, "_random_return", RANDOM.__getitem__)
     md = build_report(study, tmp_path / "report" / "REPORT.md", on_warning=None)
@@ -103,8 +103,8 @@ def test_the_report_prints_the_verdicts_after_the_retention_table(study, tmp_pat
     assert table["4x4", "80.0%"]["3. composite between"] == "**holds**: 0.60 [0.55, 0.65] (4)"
     penalty = table["leduc", "30.0%"]["4. penalties behind"]
     assert penalty.startswith("**fails**: penalty-0.01 1.50 [1.50, 1.50] (4) vs")
-    order = [md.index(f"## {s}") for s in ("MR retention per environment", "Claims per environment",
-                                           "Learning curves")]  # fmt: skip
+    sections = ("At a glance", "Claims per environment", "Table 2", "MR retention per environment")
+    order = [md.index(f"## {s}\n") for s in sections]
     assert order == sorted(order)
 
 
