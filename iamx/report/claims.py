@@ -63,6 +63,8 @@ SEEDS = 4
 
 ON, OFF, CO = "on-piam", "off-piam", "co-iam"
 MASKED = (ON, OFF, CO)
+PENALTY = "penalty-"
+"""The prefix of the study's penalty variants' names (penalty-0.01, penalty-0.1, ...)."""
 LEARNERS = (
     ("sb3-maskable-ppo", False, "MaskablePPO collapses"),
     ("dqn-mask", False, "masked DQN collapses"),
@@ -152,7 +154,7 @@ def _between(kept: dict[str, Interval], trained: dict[str, Interval]) -> Verdict
 
 def _behind(trained: dict[str, Interval]) -> Verdict:
     """Claim 4 (module docstring)."""
-    penalties = {a: ci for a, ci in trained.items() if a.startswith("penalty-")}
+    penalties = {a: ci for a, ci in trained.items() if a.startswith(PENALTY)}
     masked = {a: ci for a, ci in trained.items() if a in MASKED}
     if not penalties or not masked:
         return Verdict("not run", "no penalty run" if not penalties else "no masked PPO run")
@@ -167,9 +169,11 @@ def _behind(trained: dict[str, Interval]) -> Verdict:
     return Verdict(verdict, f"{p_algo} {_text(p)} vs {m_algo} {_text(m)}", _few(p, m))
 
 
-def _intervals(
-    metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]
-) -> dict[str, tuple[dict[str, Interval], dict[str, Interval]]]:
+Intervals = dict[str, tuple[dict[str, Interval], dict[str, Interval]]]
+"""Per environment: each algorithm's trained-return intervals and its retention intervals."""
+
+
+def _intervals(metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]) -> Intervals:
     """Per environment: each algorithm's trained-return interval and its retention interval."""
     returns: dict[str, dict[str, list[float]]] = {}
     for m in metrics:
@@ -187,15 +191,10 @@ def _intervals(
     }
 
 
-def judge_claims(
-    metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]
-) -> dict[str, tuple[Verdict, ...]]:
-    """Per environment of `metrics` with a study variant, the verdict on each of `CLAIMS`
-    (module docstring), from the runs' trained returns and their retention marks `points`
-    (`measure_retention`)."""
+def _study(intervals: Intervals) -> dict[str, tuple[Verdict, ...]]:
     out: dict[str, tuple[Verdict, ...]] = {}
-    for env, (trained, kept) in _intervals(metrics, points).items():
-        if not any(a in MASKED or a.startswith("penalty-") for a in trained):
+    for env, (trained, kept) in intervals.items():
+        if not any(a in MASKED or a.startswith(PENALTY) for a in trained):
             continue  # no study variant here (a value-based grid alone): nothing to judge
         out[env] = (
             _share(ON, kept, trained, keeps=False),
@@ -206,17 +205,30 @@ def judge_claims(
     return out
 
 
+def _learners(intervals: Intervals) -> dict[str, tuple[Verdict, ...]]:
+    out: dict[str, tuple[Verdict, ...]] = {}
+    for env, (trained, kept) in intervals.items():
+        if any(algo in trained for algo, _keeps, _name in LEARNERS):
+            out[env] = tuple(_share(a, kept, trained, keeps=k) for a, k, _name in LEARNERS)
+    return out
+
+
+def judge_claims(
+    metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]
+) -> dict[str, tuple[Verdict, ...]]:
+    """Per environment of `metrics` with a study variant, the verdict on each of `CLAIMS`
+    (module docstring), from the runs' trained returns and their retention marks `points`
+    (`measure_retention`)."""
+    return _study(_intervals(metrics, points))
+
+
 def judge_learners(
     metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]
 ) -> dict[str, tuple[Verdict, ...]]:
     """Per environment with one of `LEARNERS`, claims 1 and 2's rule asked of it: whether the
     field's masked PPO and masked DQN collapse as on-piam does, and whether the learnt
     eliminator keeps its return as off-piam does."""
-    out: dict[str, tuple[Verdict, ...]] = {}
-    for env, (trained, kept) in _intervals(metrics, points).items():
-        if any(algo in trained for algo, _keeps, _name in LEARNERS):
-            out[env] = tuple(_share(a, kept, trained, keeps=k) for a, k, _name in LEARNERS)
-    return out
+    return _learners(_intervals(metrics, points))
 
 
 def _rows(
@@ -248,7 +260,8 @@ def claims_markdown(
     """The report's "Claims per environment" section (module docstring): the study's claims,
     then the same rule asked of the other learners, in Table 2's order with each environment's
     hidden fraction as `hidden` measured it; "" with nothing to judge."""
-    study, others = judge_claims(metrics, points), judge_learners(metrics, points)
+    intervals = _intervals(metrics, points)  # one bootstrap per cell, for both tables
+    study, others = _study(intervals), _learners(intervals)
     if not study and not others:
         return ""
     parts = []

@@ -75,6 +75,7 @@ _DEFINITIONS = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: McapChannel.read}
 _CHUNK_HEAD = struct.Struct("<QQQII")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _INDEX_HEAD = struct.Struct("<HI")
+_INDEX_ENTRY = struct.Struct("<QQ")
 _U64 = struct.Struct("<Q")
 
 
@@ -465,11 +466,11 @@ def _index_times(body: bytes) -> tuple[int, list[int]]:
     _need(body, 0, _INDEX_HEAD.size)
     channel_id, length = _INDEX_HEAD.unpack_from(body)
     at = _INDEX_HEAD.size
-    _need(body, at, length + (-length) % 16)  # mcap reads whole (time, offset) pairs
-    end = at + length + (-length) % 16
-    if end != len(body):
-        raise _Damage(f"its fields take {end} of its {len(body)} bytes")
-    return channel_id, [t for t, _offset in struct.iter_unpack("<QQ", body[at:end])]
+    size = length + (-length) % _INDEX_ENTRY.size  # mcap reads whole (time, offset) pairs
+    _need(body, at, size)
+    if at + size != len(body):
+        raise _Damage(f"its fields take {at + size} of its {len(body)} bytes")
+    return channel_id, [t for t, _offset in _INDEX_ENTRY.iter_unpack(body[at : at + size])]
 
 
 def _read_exactly(read: Any, body: bytes) -> Any:

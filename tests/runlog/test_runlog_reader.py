@@ -158,17 +158,25 @@ def test_a_file_that_is_not_mcap_raises_naming_it(run_dir, content):
     assert info.value.path == str(path)
 
 
-def test_reads_an_unchunked_mcap_written_by_another_tool(tmp_path):
-    # Unchunked records carry no CRC: the reader then relies on structure and JSON alone.
-    path = tmp_path / "foreign.mcap"
+def _foreign(path, steps, **writer_options):
+    """An MCAP file written by mcap's own Writer, as another tool would: `steps` /update
+    messages {"step": i}, the writer's options as given."""
     with open(path, "wb") as f:
-        writer = Writer(f, use_chunking=False, compression=CompressionType.NONE)
+        writer = Writer(f, **writer_options)
         writer.start()
         schema = writer.register_schema("x", "jsonschema", b"{}")
         channel = writer.register_channel("/update", "json", schema)
-        for i in range(3):
+        for i in range(steps):
             writer.add_message(channel, log_time=i, data=b'{"step": %d}' % i, publish_time=i)
         writer.finish()
+    return path
+
+
+def test_reads_an_unchunked_mcap_written_by_another_tool(tmp_path):
+    # Unchunked records carry no CRC: the reader then relies on structure and JSON alone.
+    path = _foreign(
+        tmp_path / "foreign.mcap", 3, use_chunking=False, compression=CompressionType.NONE
+    )
     log = read_run_log(path)
     assert log.complete and [u["step"] for u in log.updates] == [0, 1, 2]
     blob = path.read_bytes()
@@ -180,15 +188,9 @@ def test_reads_an_unchunked_mcap_written_by_another_tool(tmp_path):
 def test_chunks_without_a_crc_are_checked_record_by_record(tmp_path, compression):
     # Another tool's chunks with their CRCs off: only the records' own structure vouches for
     # them, so a message length that overruns its chunk must stop the read at that chunk.
-    path = tmp_path / "foreign.mcap"
-    with open(path, "wb") as f:
-        writer = Writer(f, chunk_size=64, compression=compression, enable_crcs=False)
-        writer.start()
-        schema = writer.register_schema("x", "jsonschema", b"{}")
-        channel = writer.register_channel("/update", "json", schema)
-        for i in range(6):
-            writer.add_message(channel, log_time=i, data=b'{"step": %d}' % i, publish_time=i)
-        writer.finish()
+    path = _foreign(
+        tmp_path / "foreign.mcap", 6, chunk_size=64, compression=compression, enable_crcs=False
+    )
     log = read_run_log(path)
     assert log.complete and [u["step"] for u in log.updates] == list(range(6))
     if compression != CompressionType.NONE:
