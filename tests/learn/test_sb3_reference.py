@@ -140,3 +140,29 @@ def test_training_without_the_distributions_checks_changes_no_value(tmp_path, mo
         strict=True,
     ):
         assert [a[k] for k in losses] == [b[k] for k in losses]
+
+
+def test_a_run_on_saved_games_resumes_exactly(tmp_path):
+    """μRTS's games are saved in the checkpoint (Leduc's are not, and start again): sb3's
+    rollout goes on from sb3's own last observation, normalised before the MR evaluation moved
+    the normaliser on, so the resumed run is the uninterrupted one, record for record."""
+    cfg = preset_config("fast", algo=REF, map="4x4", seed=1, **{**TINY, "total_steps": 64 * 3})
+    cfg = cfg.replace(checkpoint_interval=1)
+    assert make_learner(cfg, tmp_path / "whole").run()["status"] == "done"
+    assert make_learner(cfg, tmp_path / "resumed").run(max_updates=2)["status"] == "stopped"
+    again = make_learner(cfg, tmp_path / "resumed").run()
+    assert again["status"] == "done" and again["resumed_from"] == 64 * 2
+
+    def records(run):
+        log = read_run_log(run / "run.mcap")
+        timing = ("sps", "rollout_s", "update_s", "mr_s")
+        return [{k: v for k, v in u.items() if k not in timing} for u in log.updates]
+
+    assert records(tmp_path / "resumed") == records(tmp_path / "whole")
+    whole, resumed = (torch.load(tmp_path / r / "policy.pt") for r in ("whole", "resumed"))
+    assert all(torch.equal(whole["model"][k], resumed["model"][k]) for k in whole["model"])
+    # a checkpoint of saved games without sb3's rollout state (an earlier iamx's) is refused
+    state = torch.load(tmp_path / "resumed" / "checkpoints" / "latest.pt")
+    del state["sb3"]
+    with pytest.raises(ValueError, match="cannot resume exactly"):
+        make_learner(cfg, tmp_path / "other").load_state(state)

@@ -272,6 +272,31 @@ class MaskablePPOTrainer(Trainer):
         update_s = time.perf_counter() - t_update
         self._finish_update(log, stats, lr, t_start, rollout_s, update_s)
 
+    def state_dict(self) -> dict[str, Any]:
+        """`Trainer.state_dict` and sb3's rollout state where the games are saved (μRTS): the
+        last observation as sb3 saw it, normalised when it arrived (the MR evaluation moves the
+        normaliser on before the checkpoint), and which games had just started an episode."""
+        state = super().state_dict()
+        if self.next_obs is not None and self.sb3._last_obs is not None:
+            state["sb3"] = {
+                "last_obs": torch.from_numpy(np.asarray(self.sb3._last_obs)),
+                "episode_starts": torch.from_numpy(np.asarray(self.sb3._last_episode_starts)),
+            }
+        return state
+
+    def load_state(self, state: dict[str, Any], *, extending: bool = False) -> None:
+        super().load_state(state, extending=extending)
+        if self.next_obs is None:  # the games start again: sb3 starts from their reset
+            return
+        if "sb3" not in state:
+            raise ValueError(
+                f"the checkpoint in {self.out_dir} holds the games but not sb3's last "
+                "observation (an earlier iamx wrote it), so it cannot resume exactly; delete "
+                "the run folder to start afresh"
+            )
+        self.sb3._last_obs = state["sb3"]["last_obs"].numpy()
+        self.sb3._last_episode_starts = state["sb3"]["episode_starts"].numpy()
+
     def _finish_update(
         self,
         log: RunLogWriter,
