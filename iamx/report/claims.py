@@ -174,7 +174,7 @@ Intervals = dict[str, tuple[dict[str, Interval], dict[str, Interval]]]
 
 
 def _intervals(metrics: Sequence[RunMetrics], points: Sequence[RetentionPoint]) -> Intervals:
-    """Per environment: each algorithm's trained-return interval and its retention interval."""
+    """The `Intervals` of `metrics` and their retention marks `points`."""
     returns: dict[str, dict[str, list[float]]] = {}
     for m in metrics:
         if m.train.r_episode is not None:

@@ -277,7 +277,7 @@ class MaskablePPOTrainer(Trainer):
         last observation as sb3 saw it, normalised when it arrived (the MR evaluation moves the
         normaliser on before the checkpoint), and which games had just started an episode."""
         state = super().state_dict()
-        if self.next_obs is not None and self.sb3._last_obs is not None:
+        if state["env"]:  # only saved games go on where they were; others restart with sb3
             state["sb3"] = {
                 "last_obs": torch.from_numpy(np.asarray(self.sb3._last_obs)),
                 "episode_starts": torch.from_numpy(np.asarray(self.sb3._last_episode_starts)),
