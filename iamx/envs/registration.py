@@ -61,8 +61,8 @@ DOMAINS: dict[str, dict[str, object]] = {
         "entry_point": "iamx.envs.jumanji_envs:JumanjiEnv",
         "kwargs": {"problem": "Knapsack", "num_items": 50, "total_budget": 12.5},
         # the summed value packed: masked random play averages 13.5, packing by value/weight
-        # 20.1 (100 instances each); 17.0 is half way. on-piam (fast) had not moved off random
-        # play by 100k steps (docs/domains.md), so this is a target, not a measured solve
+        # 20.1 (100 instances each); 17.0 is half way, set before any run. Every masked PPO
+        # variant's 100-episode mean passed it on every seed (results/bench-knapsack)
         "reward_threshold": 17.0,
     },
     # PettingZoo's chess as white against a random player (iamx.envs.chess_vs_random): 4672
@@ -72,7 +72,7 @@ DOMAINS: dict[str, dict[str, object]] = {
         "kwargs": {"max_moves": 20},
         "max_episode_steps": 20,
         # +1 ahead on material (or mate), -1 behind (or an illegal move), 0 level: masked random
-        # play scores -0.09 against the random player (39% of games ahead); on-piam passed a
+        # play scores -0.07 against the random player (`iamx envs`, 1000 games); on-piam passed a
         # 100-game mean of 0.25 at ~18k steps and was at 0.2-0.35 up to 44k (docs/domains.md)
         "reward_threshold": 0.25,
     },
