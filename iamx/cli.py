@@ -20,10 +20,11 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 def _cmd_maps(args: argparse.Namespace) -> int:
     from iamx.envs.maps import STUDY_MAPS, load_map
 
+    names = [*STUDY_MAPS, *args.paths]
+    loaded = [load_map(name) for name in names]  # every map first: bad input prints no table
     print("| map | file | H x W | walls | units | nvec | sum(nvec) |")
     print("|---|---|---|---:|---:|---|---:|")
-    for name in [*STUDY_MAPS, *args.paths]:
-        m = load_map(name)
+    for name, m in zip(names, loaded, strict=True):
         source = STUDY_MAPS.get(name, name)
         print(
             f"| {m.name} | {source} | {m.height} x {m.width} | {m.num_walls} | {len(m.units)} "
@@ -77,10 +78,10 @@ def _cmd_verify_env(args: argparse.Namespace) -> int:
     paths: list[Path] = []
     for p in args.traces:
         p = Path(p)
-        paths += sorted(p.glob("*.jsonl*")) if p.is_dir() else [p]
-    if not paths:
-        print("iamx verify-env: no trace files given (expected .jsonl or .jsonl.gz files)")
-        return EXIT_USAGE
+        found = sorted(p.glob("*.jsonl*")) if p.is_dir() else [p]
+        if not found:
+            raise ValueError(f"{p}: a folder without trace files (expected .jsonl or .jsonl.gz)")
+        paths += found
     total = 0
     for path in paths:
         steps, mismatch = verify_trace(load_trace(path))
@@ -99,6 +100,9 @@ def _cmd_verify_env(args: argparse.Namespace) -> int:
 def _cmd_bench_env(args: argparse.Namespace) -> int:
     from iamx.bench import bench_env, format_env_results
 
+    for n in args.num_envs:
+        _at_least(n, 1, "--num-envs", "games per batch")
+    _at_least(args.min_steps, 1, "--min-steps", "environment steps per batch size")
     results = []
     for m in args.map:
         for n in args.num_envs:
@@ -143,7 +147,8 @@ def _read_config_file(path: str) -> dict[str, object]:
     try:
         data = json.loads(text) if path.endswith(".json") else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
-        raise ValueError(f"{path}: cannot parse config ({e})") from None
+        kind = "JSON" if path.endswith(".json") else "TOML (a .json name is read as JSON)"
+        raise ValueError(f"{path}: cannot parse it as {kind}: {e}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected an object of config fields")
     return data
@@ -499,6 +504,7 @@ def _status_line(run_dir: Path, m: Any, done: int | None) -> str:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    from iamx.envs.description import is_microrts_source
     from iamx.learn.algorithms import get_algorithm
     from iamx.learn.evaluate import evaluate_run
     from iamx.learn.learner import run_config
@@ -506,7 +512,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
-        raise ValueError(f"{run_dir}: no such run directory")
+        what = "a file" if run_dir.exists() else "no such run directory"
+        raise ValueError(f"{run_dir}: {what}, expected a run folder (with run.mcap or a policy)")
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     _threads(args.threads)
@@ -516,6 +523,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"--video {args.video}: a folder, expected a .gif file name")
     if args.record and not (run_dir / RUN_LOG).exists():
         raise ValueError(f"{run_dir}: no {RUN_LOG} to record in (without --record it only plays)")
+    if args.record:
+        from iamx.runlog import read_run_log
+
+        log = read_run_log(run_dir / RUN_LOG)
+        if not log.complete:
+            # Recording rewrites the log whole: a cut one would come back looking finished, and
+            # one still being written would lose what its trainer writes meanwhile.
+            raise ValueError(
+                f"{run_dir / RUN_LOG}: not a finished log ({log.error}); finish or resume the "
+                "run first, or play it without --record"
+            )
     if args.device == "cuda":
         import torch
 
@@ -523,6 +541,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             raise ValueError("--device cuda: torch sees no CUDA device here (--device cpu plays)")
     kinds = [True] if args.mask_removed else [False, True]
     saved = run_config(run_dir)
+    if args.video and saved and "map" in saved and not is_microrts_source(str(saved["map"])):
+        # refused before any game is played (evaluate_run would refuse only at the pass that
+        # films, after the masked pass)
+        raise ValueError(f"--video: only μRTS runs render; {saved['map']} does not")
     if saved and len(kinds) == 2 and not get_algorithm(str(saved["algo"])).sample_masked:
         # penalty-R and none never sample masked: their one policy is the unmasked one
         print(f"{saved['algo']} plays without a mask: one unmasked pass", file=sys.stderr)
@@ -616,6 +638,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     groups = []
     for label, folder in folders:
         loaded = load_runs(folder, paper_compat=args.paper_compat, on_warning=_compare_warning)
+        if not loaded.runs:  # a side of nothing compares nothing
+            raise ReportError(
+                f"{folder}: no readable run: every run log was skipped (the warnings above say why)"
+            )
         groups.append((label, [r.metrics for r in loaded.runs]))
     text = compare_markdown(groups)
     if args.out is None:
@@ -627,14 +653,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify_gradients(args: argparse.Namespace) -> int:
-    from iamx.learn.theorem import main_verify_gradients
+    from iamx.learn.theorem import run_verify_gradients
 
-    return main_verify_gradients(args.rest)
+    return run_verify_gradients(args)
 
 
 def _cmd_bench_train(args: argparse.Namespace) -> int:
     from iamx.bench import bench_train, format_train_results
 
+    _threads(args.threads)
+    _at_least(args.updates, 1, "--updates", "timed updates")
+    _at_least(args.e2e_updates, 0, "--e2e-updates", "updates timed end to end (0: skip)")
     results = []
     for m in args.map:
         for algo in args.algo:  # PPO's and a value-based learner in one table
@@ -680,6 +709,16 @@ class _HelpFormatter(argparse.HelpFormatter):
         ):
             return action.help
         return f"{text} (default: %(default)s)"
+
+
+def _at_least(value: int, low: int, flag: str, what: str) -> None:
+    """A count checked before any work: one line and exit 2 below `low`."""
+    if value < low:
+        raise ValueError(f"{flag} {value}: expected at least {low} {what}")
+
+
+def _cmd_bench_none(args: argparse.Namespace) -> int:
+    raise ValueError("bench: say what to measure: env or train (iamx bench WHAT --help)")
 
 
 def _threads(value: int | None, flag: str = "--threads") -> int | None:
@@ -1039,15 +1078,23 @@ def build_parser() -> argparse.ArgumentParser:
         _cmd_verify_gradients,
         "check Theorem 1 (g_mask - g_naive = residual) with autograd on every study map",
     )
+    # Plain strings, checked by run_verify_gradients: building the parser must not import torch.
+    p.add_argument("--maps", nargs="+", help="maps as HxW (default: the four study maps)")
+    p.add_argument("--seed", type=int, default=1, help="seed")
+    p.add_argument("--tol", type=float, default=1e-9, help="relative tolerance")
+    p.add_argument("--batch-size", type=int, default=16, help="samples per map")
     p.add_argument(
-        "rest",
-        nargs=argparse.REMAINDER,
-        help="options: --maps, --seed, --tol, --batch-size, --form, --omit-residual",
+        "--form", default="logit", help="how g_mask applies the mask: logit, action or action-paper"
+    )
+    p.add_argument(
+        "--omit-residual",
+        action="store_true",
+        help="leave out the correction term (demonstrates that the check fails without it)",
     )
 
     bench = add(
         "bench",
-        lambda a: (parser.parse_args(["bench", "-h"]), EXIT_USAGE)[1],
+        _cmd_bench_none,
         "benchmarks (measured, not asserted)",
     )
     bench_sub = bench.add_subparsers(dest="bench_command", metavar="WHAT")

@@ -63,6 +63,7 @@ __all__ = [
     "check_mask_components",
     "detect_mask_source",
     "env_spec",
+    "is_microrts_source",
     "read_mask",
     "resolve_env",
 ]
@@ -128,6 +129,11 @@ class EnvDescription:
         return int(sum(self.nvec))
 
 
+def is_microrts_source(source: str) -> bool:
+    """Whether `resolve_env(source)` is iamx's μRTS: a study map or a μRTS ``.xml`` map file."""
+    return source in STUDY_MAPS or source.lower().endswith(".xml")
+
+
 def resolve_env(
     source: str,
     *,
@@ -158,7 +164,7 @@ def resolve_env(
     kwargs = dict(kwargs or {})
     if mask_source is not None and mask_source not in MASK_SOURCES:
         raise ValueError(f"mask_source: expected one of {MASK_SOURCES}, got {mask_source!r}")
-    if source in STUDY_MAPS or source.lower().endswith(".xml"):
+    if is_microrts_source(source):
         return _resolve_microrts(source, kwargs, mask_source, solve_threshold, first_threshold)
     if mask_source == "microrts":
         raise ValueError(

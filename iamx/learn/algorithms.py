@@ -72,5 +72,7 @@ def get_algorithm(name: str) -> Variant | DQNVariant:
         if close and "did you mean" not in str(e):
             raise UnknownAlgorithmError(name, f"{e}; did you mean {close[0]!r}?") from None
         raise UnknownAlgorithmError(
-            name, f"{e}; value-based variants: {', '.join(DQN_VARIANT_NAMES)}"
+            name,
+            f"{e}; value-based variants: {', '.join(DQN_VARIANT_NAMES)}; reference rows: "
+            f"{', '.join(REFERENCE_NAMES)}",
         ) from None

@@ -63,4 +63,17 @@ def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint") from None
     except Exception as e:  # torch raises several types for foreign or damaged files
-        raise CheckpointError(f"{path}: not a loadable iamx checkpoint ({e})") from None
+        raise CheckpointError(f"{path}: not a loadable iamx checkpoint ({_why(e)})") from None
+
+
+def _why(e: Exception) -> str:
+    """torch's reason in a few words: its data-only refusal runs to a page of advice (one piece
+    of which, loading with weights_only=False, is exactly what must not be done with a file
+    from elsewhere), and a file that is not a torch file at all gives a bare pickle opcode."""
+    lines = str(e).strip().splitlines()
+    first = lines[0] if lines else ""
+    if first.startswith("Weights only load failed"):
+        return "it holds objects other than tensors and plain data, or is not a torch file"
+    if isinstance(e, KeyError) or not first:  # pickle read a stray byte as an opcode
+        return "not a torch file"
+    return first[:200]

@@ -24,6 +24,8 @@ __all__ = [
     "DONE_MARKER",
     "FINAL_CHECKPOINT",
     "FINAL_EVAL_MODES",
+    "LATEST_CHECKPOINT",
+    "RUN_LOG",
     "FinalEval",
     "missing_final_evals",
     "parse_modes",
@@ -33,10 +35,11 @@ __all__ = [
 FINAL_EVAL_MODES = ("sampled", "greedy")
 # The trainer's file names (iamx.learn.ppo DONE, POLICY, CHECKPOINTS, RUN_LOG; checkpoint.FINAL),
 # spelled here so that the runner asks without importing the trainer; test_final_eval runs both.
-# The runner takes DONE_MARKER and the checkpoint paths from here too: one copy on its side.
+# The runner takes DONE_MARKER, RUN_LOG and the checkpoint paths from here too: one copy on
+# its side.
 DONE_MARKER, FINAL_CHECKPOINT = "done.json", "checkpoints/final.pt"
 LATEST_CHECKPOINT = "checkpoints/latest.pt"  # checkpoint.LATEST: where a run resumes from
-_POLICY, _LOG = "policy.pt", "run.mcap"
+_POLICY, RUN_LOG = "policy.pt", "run.mcap"
 
 
 @dataclass(frozen=True)
@@ -81,7 +84,7 @@ def recorded_final_evals(run_dir: str | Path, final_eval: FinalEval) -> dict[str
     run = Path(run_dir)
     try:
         step = int(json.loads((run / DONE_MARKER).read_text())["global_step"])
-        evals = read_run_log(run / _LOG).evals
+        evals = read_run_log(run / RUN_LOG).evals
     except (OSError, ValueError, KeyError, TypeError, RunLogFileError):
         return {}
     wanted = {"step": step, "mask_removed": True, "episodes": final_eval.episodes}

@@ -33,8 +33,8 @@ from iamx.learn.spaces import OBS_PLANES, STUDY_MAPS, action_nvec, parse_hw
 __all__ = [
     "GradientCheckResult",
     "format_results",
-    "main_verify_gradients",
     "random_masks",
+    "run_verify_gradients",
     "verify_gradients",
 ]
 
@@ -203,37 +203,26 @@ def format_results(results: Sequence[GradientCheckResult]) -> str:
     return "\n".join(lines)
 
 
-def main_verify_gradients(argv: Sequence[str] | None = None) -> int:
-    """``iamx verify-gradients``: print the check's table; exit status 0 iff every map passes."""
-    parser = argparse.ArgumentParser(
-        prog="iamx verify-gradients",
-        description="Check Theorem 1 (g_mask = g_naive + residual) numerically with autograd.",
-    )
-    parser.add_argument(
-        "--maps", nargs="+", default=list(STUDY_MAPS), help="maps as HxW (default: study maps)"
-    )
-    parser.add_argument("--seed", type=int, default=1, help="seed (default 1)")
-    parser.add_argument("--tol", type=float, default=1e-9, help="relative tolerance (1e-9)")
-    parser.add_argument("--batch-size", type=int, default=16, help="samples per map (16)")
-    parser.add_argument(
-        "--form",
-        choices=[f.value for f in MaskForm],
-        default=MaskForm.LOGIT.value,
-        help="mask form for g_mask (default logit)",
-    )
-    parser.add_argument(
-        "--omit-residual",
-        action="store_true",
-        help="leave out the correction term (demonstrates that the check fails without it)",
-    )
-    args = parser.parse_args(argv)
-    try:
-        for m in args.maps:
-            parse_hw(m)
-    except ValueError as exc:
-        parser.error(str(exc))
+def run_verify_gradients(args: argparse.Namespace) -> int:
+    """``iamx verify-gradients`` (its options are the CLI's): print the check's table; exit
+    status 0 iff every map passes.
+
+    Raises:
+        ValueError: a map that is not HxW, a mask form that does not exist, a tolerance that is
+            not positive or a batch size below 1 (the CLI prints it as one line, exit 2).
+    """
+    maps = args.maps or list(STUDY_MAPS)
+    for m in maps:
+        parse_hw(m)
+    forms = [f.value for f in MaskForm]
+    if args.form not in forms:
+        raise ValueError(f"--form {args.form!r}: expected one of {', '.join(forms)}")
+    if not args.tol > 0:
+        raise ValueError(f"--tol {args.tol}: expected a positive relative tolerance, e.g. 1e-9")
+    if args.batch_size < 1:
+        raise ValueError(f"--batch-size {args.batch_size}: expected at least 1 sample per map")
     results = verify_gradients(
-        args.maps,
+        maps,
         seed=args.seed,
         tol=args.tol,
         batch_size=args.batch_size,

@@ -500,7 +500,8 @@ def load_results(
     prefer: Sequence[PathLike] = (),
 ) -> LoadResult:
     """`load_runs` over one or more results folders, checked first (`check_results_dirs`: each
-    must exist and be given once; with `require_runs` each must hold a run).
+    must exist and be given once; with `require_runs` each must hold a run, and some run log
+    must be readable).
 
     Over several folders each warning starts with its folder's label, skipped runs are named
     "label/run_id", and runs of the same (algorithm, map, seed) under different run ids are
@@ -513,7 +514,8 @@ def load_results(
     folders = check_results_dirs(dirs, require_runs=require_runs, unique_run_ids=False)
     preferred = check_prefer(prefer, folders)
     if len(folders) == 1:
-        return load_runs(dirs[0], paper_compat=paper_compat, on_warning=on_warning)
+        one = load_runs(dirs[0], paper_compat=paper_compat, on_warning=on_warning)
+        return _with_runs(one, dirs) if require_runs else one
     result = LoadResult([], folders=folders)
 
     def warn(message: str) -> None:
@@ -558,6 +560,17 @@ def load_results(
         result.runs.append(run)
     for message in env_warnings([r.metrics for r in result.runs]):
         warn(message)
+    return _with_runs(result, dirs) if require_runs else result
+
+
+def _with_runs(result: LoadResult, dirs: Sequence[PathLike]) -> LoadResult:
+    """`result`, unless not one of its run logs could be read: then a ReportError (a report of
+    nothing is not written, as for a folder that holds no run at all)."""
+    if not result.runs:
+        shown = ", ".join(repr(os.fspath(d)) for d in dirs)
+        raise ReportError(
+            f"no readable run in {shown}: every run log was skipped (the warnings above say why)"
+        )
     return result
 
 
@@ -617,7 +630,10 @@ def summarize_run(run_dir: PathLike, *, paper_compat: bool = False) -> RunMetric
         raise ReportError(f"run folder {shown!r} has no {RUN_LOG_NAME} ({expected}){hint}")
     log_path = path / RUN_LOG_NAME if path.is_dir() else path
     run_id = log_path.parent.name
-    return compute_metrics(read_run_log(log_path), run_id, paper_compat=paper_compat)
+    try:
+        return compute_metrics(read_run_log(log_path), run_id, paper_compat=paper_compat)
+    except ReportError as e:  # what the log lacks, said of the file that lacks it
+        raise ReportError(f"{os.fspath(log_path)}: {e}") from None
 
 
 def _link(target: Path, base: Path) -> str:

@@ -61,6 +61,7 @@ from iamx.learn.final_eval import (
     DONE_MARKER,
     FINAL_CHECKPOINT,
     LATEST_CHECKPOINT,
+    RUN_LOG,
     FinalEval,
     missing_final_evals,
     recorded_final_evals,
@@ -514,6 +515,11 @@ def run_sweep(
     results = results_dir(grid, options)
     if results.exists() and not results.is_dir():
         raise SweepError(f"--out {results}: a file, expected a results directory")
+    if (results / RUN_LOG).is_file():  # the runs would go inside one run's folder
+        raise SweepError(
+            f"--out {results}: a run's folder (it holds {RUN_LOG}), expected a results "
+            f"directory, e.g. {results.parent}"
+        )
     if options.dry_run:
         _dry_run(grid, runs, results, options, out if out is not None else sys.stdout, scope)
         return SweepResult(results, len(runs), ())

@@ -2,8 +2,9 @@
 
 import pytest
 
+from iamx.cli import main
 from iamx.learn.distributions import MaskForm
-from iamx.learn.theorem import main_verify_gradients, verify_gradients
+from iamx.learn.theorem import verify_gradients
 
 STUDY = ["4x4", "10x10", "16x16", "24x24"]
 
@@ -31,10 +32,25 @@ def test_theorem_holds_for_every_mask_form_and_other_maps(form):
 
 
 def test_cli_entry_point_prints_a_table_and_sets_the_exit_status(capsys):
-    assert main_verify_gradients(["--maps", "4x4", "10x10"]) == 0
+    assert main(["verify-gradients", "--maps", "4x4", "10x10"]) == 0
     out = capsys.readouterr().out
     assert "4x4" in out and "10x10" in out and "pass" in out
-    assert main_verify_gradients(["--maps", "4x4", "--omit-residual"]) == 1
+    assert main(["verify-gradients", "--maps", "4x4", "--omit-residual"]) == 1
     assert "FAIL" in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        main_verify_gradients(["--maps", "four"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "culprit"),
+    [
+        (["--maps", "four"], "four"),
+        (["--form", "weird"], "logit, action, action-paper"),
+        (["--tol", "-1"], "--tol -1.0"),
+        (["--batch-size", "0"], "--batch-size 0"),
+    ],
+)
+def test_cli_refuses_bad_options_in_one_line_before_computing(capsys, argv, culprit):
+    assert main(["verify-gradients", *argv]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""  # refused before any map is checked
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and culprit in lines[0], captured.err
