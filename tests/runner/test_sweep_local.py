@@ -403,8 +403,9 @@ def test_a_niced_run_in_its_own_session_nices_its_session():
             capture_output=True, text=True, timeout=30, start_new_session=own_session, check=True,
         ).stdout  # fmt: skip
 
-    assert autogroup_of_wrapped(nice=7, own_session=True).endswith(" nice 7\n")
-    assert autogroup_of_wrapped(nice=0, own_session=True).endswith(" nice 0\n")
+    base = os.nice(0)  # `nice -n N` adds to it: the suite itself may run niced
+    assert autogroup_of_wrapped(nice=7, own_session=True).endswith(f" nice {min(base + 7, 19)}\n")
+    assert autogroup_of_wrapped(nice=0, own_session=True).endswith(f" nice {base}\n")
     # sharing this test's session: its autogroup is left as it was
     with open("/proc/self/autogroup") as f:
         ours = f.read()
