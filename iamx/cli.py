@@ -523,17 +523,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         raise ValueError(f"--video {args.video}: a folder, expected a .gif file name")
     if args.record and not (run_dir / RUN_LOG).exists():
         raise ValueError(f"{run_dir}: no {RUN_LOG} to record in (without --record it only plays)")
-    if args.record:
-        from iamx.runlog import read_run_log
+    if args.record:  # refused before any game is played, not at the append after them
+        from iamx.runlog import check_appendable
 
-        log = read_run_log(run_dir / RUN_LOG)
-        if not log.complete:
-            # Recording rewrites the log whole: a cut one would come back looking finished, and
-            # one still being written would lose what its trainer writes meanwhile.
-            raise ValueError(
-                f"{run_dir / RUN_LOG}: not a finished log ({log.error}); finish or resume the "
-                "run first, or play it without --record"
-            )
+        check_appendable(run_dir / RUN_LOG)
     if args.device == "cuda":
         import torch
 
@@ -621,7 +614,7 @@ def _compare_warning(message: str) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from iamx.report.build import check_output_file, check_results_dirs, load_runs
+    from iamx.report.build import check_output_file, check_results_dirs, load_results
     from iamx.report.compare import compare_markdown
     from iamx.report.files import write_text_atomic
     from iamx.report.metrics import ReportError
@@ -637,11 +630,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     folders = check_results_dirs(args.results_dirs, require_runs=True, unique_run_ids=False)
     groups = []
     for label, folder in folders:
-        loaded = load_runs(folder, paper_compat=args.paper_compat, on_warning=_compare_warning)
-        if not loaded.runs:  # a side of nothing compares nothing
-            raise ReportError(
-                f"{folder}: no readable run: every run log was skipped (the warnings above say why)"
-            )
+        # require_runs: a side of nothing compares nothing
+        loaded = load_results(
+            folder, paper_compat=args.paper_compat, on_warning=_compare_warning, require_runs=True
+        )
         groups.append((label, [r.metrics for r in loaded.runs]))
     text = compare_markdown(groups)
     if args.out is None:

@@ -9,7 +9,7 @@ salvaging truncated or damaged files, with `read_run_log`; a finished run's log 
 from iamx.runlog.errors import RunLogError, RunLogFileError, RunLogValidationError
 from iamx.runlog.reader import LogMessage, RunLog, read_run_log
 from iamx.runlog.schemas import Channel
-from iamx.runlog.writer import ResumeInfo, RunLogWriter, compact_run_log
+from iamx.runlog.writer import ResumeInfo, RunLogWriter, check_appendable, compact_run_log
 
 __all__ = [
     "Channel",
@@ -20,6 +20,7 @@ __all__ = [
     "RunLogFileError",
     "RunLogValidationError",
     "RunLogWriter",
+    "check_appendable",
     "compact_run_log",
     "read_run_log",
 ]

@@ -48,7 +48,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 import iamx
 from iamx.runlog.errors import RunLogError, RunLogFileError
-from iamx.runlog.reader import LogMessage, read_run_log
+from iamx.runlog.reader import LogMessage, RunLog, read_run_log
 from iamx.runlog.schemas import MESSAGE_ENCODING, SCHEMA_ENCODING, Channel, encode
 
 logger = logging.getLogger(__name__)
@@ -192,14 +192,14 @@ class RunLogWriter:
 
     @classmethod
     def append(cls, path: str | os.PathLike[str]) -> RunLogWriter:
-        """Reopen an existing log, finished or not, to add messages (e.g. `iamx eval` results).
+        """Reopen a finished log to add messages (e.g. `iamx eval` results).
 
-        Every readable message is kept, with its log_time; the file is rewritten atomically as
-        in `resume`, but no marker is added. Raises RunLogFileError if `path` is missing or not
-        MCAP.
+        Every message is kept, with its log_time; the file is rewritten atomically as in
+        `resume`, but no marker is added. Raises RunLogFileError if `path` is missing, not MCAP
+        or not finished (`check_appendable`).
         """
         target = Path(path)
-        log = read_run_log(target)
+        log = check_appendable(target)
         self = cls._rewrite(target, log.messages)
         self.resume_info = None
         return self
@@ -353,6 +353,21 @@ class RunLogWriter:
         if topic == Channel.UPDATE.topic and not replay:
             os.fsync(self._file.fileno())
         return log_time
+
+
+def check_appendable(path: str | os.PathLike[str]) -> RunLog:
+    """The log at `path`, read, if `RunLogWriter.append` may add to it: a finished one.
+
+    Appending rewrites the file whole, so a cut log would come back looking finished, and one
+    a trainer is still writing would lose what it writes meanwhile. Raises RunLogFileError for
+    such a log (and for one that is missing or not MCAP).
+    """
+    log = read_run_log(path)
+    if not log.complete:
+        raise RunLogFileError(
+            path, f"is not a finished log ({log.error}): finish or resume its run first"
+        )
+    return log
 
 
 def compact_run_log(path: str | os.PathLike[str]) -> tuple[int, int]:
